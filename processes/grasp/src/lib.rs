@@ -126,6 +126,14 @@ pub struct GraspParams {
     pub open_position_rad: f32,
     /// Smallest change of the tactile setpoint that produces a new command, newtons.
     pub setpoint_deadband_n: f32,
+    /// A motion command sent to an arm at rest must show the arm moving within this long,
+    /// milliseconds; otherwise it is sent again (a command lost on the way must not leave the
+    /// cell waiting forever). 0 disables the check.
+    pub arm_ack_ms: u64,
+    /// Times an unanswered motion command is sent again before the pick gives up: in
+    /// `Transport` (an object in the hand) the machine goes to SafeHold, holding the grip;
+    /// elsewhere the pick fails and the hand opens.
+    pub arm_resends: u32,
     /// Re-send the standing grip command when none was sent for this long, milliseconds, so
     /// the actuator's command watchdog (DESIGN §5) sees a live controller. 0 disables it.
     pub refresh_ms: u64,
@@ -171,6 +179,8 @@ impl Default for GraspParams {
             open_position_rad: 0.0,
             setpoint_deadband_n: 0.01,
             refresh_ms: 20,
+            arm_ack_ms: 250,
+            arm_resends: 3,
             correction: CorrectionStrategy::Rotation,
             max_corrections: 4,
             retreat_mm: 20.0,
@@ -228,6 +238,12 @@ impl GraspParams {
                 return Err(format!("{key} = {v}: must be a number from 0 to 1000"));
             }
         }
+        if !self.setpoint_deadband_n.is_finite() || self.setpoint_deadband_n < 0.0 {
+            return Err(format!(
+                "setpoint_deadband_n = {}: must be 0 or more",
+                self.setpoint_deadband_n
+            ));
+        }
         if !self.tighten_step_n.is_finite() || self.tighten_step_n < 0.0 {
             return Err(format!(
                 "tighten_step_n = {}: must be 0 or more",
@@ -283,6 +299,20 @@ pub struct GraspCounts {
     pub guard_clamps: u32,
     /// Premature collisions reacted to (002 §IV-B), all picks.
     pub corrections: u32,
+    /// Motion commands sent again because the arm did not start moving (`arm_ack_ms`).
+    pub arm_resends: u32,
+    /// Motion commands given up after `arm_resends` sends with no answer from the arm.
+    pub arm_unanswered: u32,
+}
+
+/// A motion command sent to an arm at rest, not yet answered by the arm moving.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct ArmWait {
+    command: ArmCommand,
+    sent_ns: u64,
+    resends: u32,
+    /// The arm's mode and segment when the command was sent.
+    from: (u32, u32),
 }
 
 /// The corrective offset of a strategy, as `ArmCommand::target` carries it: x, y, z
@@ -372,6 +402,8 @@ pub struct GraspMachine {
     rng: u64,
     /// The offset of the present correction, not yet added to `offset`.
     pending: [f32; 6],
+    /// The last motion command sent to an arm at rest, until the arm reports moving.
+    arm_wait: Option<ArmWait>,
 }
 
 fn grip(
@@ -424,6 +456,7 @@ impl GraspMachine {
             approach_moving: true,
             rng: params.correction_seed | 1,
             pending: [0.0; 6],
+            arm_wait: None,
         }
     }
 
@@ -483,8 +516,14 @@ impl GraspMachine {
     /// On `Tick`, when no grip command went out for `refresh_ms`, the standing command is sent
     /// again with a fresh stamp and cause `Phase` (it answers no new input), so that neither the
     /// latency statistics nor vision's re-referencing mistake it for a new correction.
+    ///
+    /// A motion command (`Run`, `Retreat`, `MoveTo`) sent while the arm was at rest is
+    /// answered by an arm state showing it moving. Without that answer within `arm_ack_ms`, the
+    /// command is sent again (fresh stamp), up to `arm_resends` times; then the pick gives up
+    /// (SafeHold with an object in the hand, otherwise Failed).
     pub fn step(&mut self, input: Input, now_ns: u64) -> Outputs {
         let mut out = self.transition(input, now_ns);
+        self.watch_arm(input, now_ns, &mut out);
         if let Some(g) = out.grip {
             self.last_grip = Some(g);
             self.last_grip_ns = now_ns;
@@ -500,6 +539,67 @@ impl GraspMachine {
             self.last_grip_ns = now_ns;
         }
         out
+    }
+
+    fn watch_arm(&mut self, input: Input, now_ns: u64, out: &mut Outputs) {
+        // Answered: the arm moves, or reports another mode or segment than when it was sent.
+        if let Input::Arm(a) = input
+            && let Some(w) = &self.arm_wait
+            && (a.mode == ArmMode::Moving.code() || (a.mode, a.segment) != w.from)
+        {
+            self.arm_wait = None;
+        }
+        if let Some(c) = out.arm {
+            let motion = [
+                ArmCommandKind::Run,
+                ArmCommandKind::Retreat,
+                ArmCommandKind::MoveTo,
+            ]
+            .iter()
+            .any(|k| k.code() == c.kind);
+            let at_rest = self
+                .last_arm
+                .is_none_or(|a| a.mode != ArmMode::Moving.code());
+            self.arm_wait = (motion && at_rest && self.p.arm_ack_ms > 0).then(|| ArmWait {
+                command: c,
+                sent_ns: now_ns,
+                resends: 0,
+                from: self
+                    .last_arm
+                    .map_or((ArmMode::Idle.code(), 0), |a| (a.mode, a.segment)),
+            });
+            return;
+        }
+        let Some(wait) = &mut self.arm_wait else {
+            return;
+        };
+        if input != Input::Tick
+            || now_ns.saturating_sub(wait.sent_ns) < self.p.arm_ack_ms * 1_000_000
+        {
+            return;
+        }
+        if wait.resends < self.p.arm_resends {
+            wait.resends += 1;
+            wait.sent_ns = now_ns;
+            let mut again = wait.command;
+            again.stamp = Stamp::captured_at(now_ns);
+            out.arm = Some(again);
+            self.counts.arm_resends += 1;
+            return;
+        }
+        self.arm_wait = None;
+        self.counts.arm_unanswered += 1;
+        let mut give_up = Outputs::default();
+        if self.phase == Phase::Transport {
+            self.safe_hold(now_ns, now_ns, &mut give_up);
+        } else {
+            self.fail(now_ns, now_ns, &mut give_up);
+        }
+        if give_up.grip.is_some() {
+            out.grip = give_up.grip;
+        }
+        out.arm = give_up.arm.or(out.arm);
+        out.phase = give_up.phase;
     }
 
     fn transition(&mut self, input: Input, now_ns: u64) -> Outputs {

@@ -68,6 +68,7 @@ fn main() -> ExitCode {
         let mut machine = GraspMachine::new(&params);
         let mut stats = loop_stats();
         let mut failure = None;
+        let mut arm_reported = (0u32, 0u32);
         let listeners: Vec<_> = [
             vision.as_ref().map(Input::listener),
             slip.as_ref().map(Input::listener),
@@ -139,6 +140,24 @@ fn main() -> ExitCode {
                         return Ok(Flow::Continue);
                     }
                     publish(machine.step(MachineInput::Tick, now))?;
+                    let c = machine.counts();
+                    if (c.arm_resends, c.arm_unanswered) != arm_reported {
+                        if c.arm_unanswered > arm_reported.1 {
+                            tracing::error!(
+                                "the arm did not answer a motion command sent {} times: pick given up ({})",
+                                params.arm_resends + 1,
+                                shm_types::Phase::try_from(machine.phase().code())
+                                    .map_or("?", |x| x.name())
+                            );
+                        } else {
+                            tracing::warn!(
+                                "the arm did not start moving within {} ms: motion command sent again ({} so far)",
+                                params.arm_ack_ms,
+                                c.arm_resends
+                            );
+                        }
+                        arm_reported = (c.arm_resends, c.arm_unanswered);
+                    }
                     let counts = [
                         vision.as_ref().map(Input::counts).unwrap_or_default(),
                         slip.as_ref().map(Input::counts).unwrap_or_default(),
@@ -163,13 +182,15 @@ fn main() -> ExitCode {
         }
         let c = machine.counts();
         println!(
-            "GRASP {{\"picks_started\":{},\"picks_released\":{},\"picks_failed\":{},\"vision_tightenings\":{},\"tactile_tightenings\":{},\"guard_clamps\":{}}}",
+            "GRASP {{\"picks_started\":{},\"picks_released\":{},\"picks_failed\":{},\"vision_tightenings\":{},\"tactile_tightenings\":{},\"guard_clamps\":{},\"arm_resends\":{},\"arm_unanswered\":{}}}",
             c.picks_started,
             c.picks_released,
             c.picks_failed,
             c.vision_tightenings,
             c.tactile_tightenings,
-            c.guard_clamps
+            c.guard_clamps,
+            c.arm_resends,
+            c.arm_unanswered
         );
         Ok(())
     })

@@ -363,3 +363,106 @@ fn safe_hold_freezes_an_arm_that_moves_again() {
     assert!(out.grip.is_none());
     assert_eq!(m.phase(), Phase::SafeHold);
 }
+
+/// A tactile pick up to the start of its transport; returns that time.
+fn to_transport(m: &mut GraspMachine) -> u64 {
+    let t = approach(m, 0);
+    m.step(actuator(0.2, t + 100 * MS), t + 100 * MS);
+    m.step(actuator(0.99, t + 300 * MS), t + 300 * MS);
+    assert_eq!(m.phase(), Phase::Probe);
+    let out = m.step(Input::Tick, t + 801 * MS);
+    assert_eq!(m.phase(), Phase::Transport);
+    assert_eq!(out.arm.unwrap().segment, 1);
+    t + 801 * MS
+}
+
+#[test]
+fn a_lost_lift_command_is_sent_again_until_the_arm_moves() {
+    let mut m = GraspMachine::new(&params(Sensing::Tactile));
+    let t = to_transport(&mut m);
+    // The arm still reports the end of the approach: the lift never arrived.
+    m.step(arm_state(0, ArmMode::Done, 1.0, t + 100 * MS), t + 100 * MS);
+    assert!(m.step(Input::Tick, t + 240 * MS).arm.is_none(), "not yet");
+    let out = m.step(Input::Tick, t + 250 * MS);
+    let again = out.arm.expect("sent again after arm_ack_ms");
+    assert_eq!(
+        (again.kind, again.segment, again.stamp.origin_ns),
+        (ArmCommandKind::Run.code(), 1, t + 250 * MS)
+    );
+    assert_eq!(m.counts().arm_resends, 1);
+    // The arm answers: no more resends, and the pick goes on to the place pose.
+    m.step(
+        arm_state(1, ArmMode::Moving, 0.1, t + 300 * MS),
+        t + 300 * MS,
+    );
+    for k in 1..20 {
+        assert!(m.step(Input::Tick, t + (300 + 100 * k) * MS).arm.is_none());
+    }
+    assert_eq!(m.counts().arm_resends, 1);
+    m.step(
+        arm_state(2, ArmMode::Done, 1.0, t + 3000 * MS),
+        t + 3000 * MS,
+    );
+    assert_eq!(m.phase(), Phase::Place);
+}
+
+#[test]
+fn an_arm_that_never_answers_the_lift_leaves_the_object_held_in_safe_hold() {
+    let mut m = GraspMachine::new(&params(Sensing::Tactile));
+    let t = to_transport(&mut m);
+    let held = m.grip_n();
+    let mut sent = 1;
+    let mut last = None;
+    for k in 1..=40 {
+        let out = m.step(Input::Tick, t + k * 50 * MS);
+        if let Some(a) = out.arm {
+            if a.kind == ArmCommandKind::Run.code() {
+                sent += 1;
+            }
+            last = Some(a);
+        }
+        if let Some(g) = out.grip {
+            assert_ne!(g.mode, GripMode::Open.code(), "never opens with the object");
+        }
+    }
+    assert_eq!(
+        sent,
+        1 + m.p.arm_resends,
+        "the lift sent arm_resends more times"
+    );
+    assert_eq!(m.phase(), Phase::SafeHold);
+    assert_eq!(last.unwrap().kind, ArmCommandKind::Freeze.code());
+    assert_eq!(m.grip_n(), held);
+    assert_eq!(m.counts().arm_unanswered, 1);
+}
+
+#[test]
+fn an_approach_the_arm_never_starts_fails_the_pick() {
+    let mut m = GraspMachine::new(&params(Sensing::Tactile));
+    m.step(arm_state(0, ArmMode::Idle, 0.0, 0), 0);
+    assert_eq!(m.phase(), Phase::Approach);
+    let mut t = 0;
+    while m.phase() == Phase::Approach && t < 5_000 * MS {
+        t += 10 * MS;
+        m.step(Input::Tick, t);
+    }
+    assert_eq!(m.phase(), Phase::Failed);
+    assert_eq!(m.counts().arm_resends, m.p.arm_resends);
+    assert!(t >= 4 * 250 * MS, "gave up only after every resend: {t}");
+}
+
+#[test]
+fn an_arm_already_moving_is_not_watched() {
+    let mut m = GraspMachine::new(&GraspParams {
+        sensing: Sensing::Both,
+        ..params(Sensing::Both)
+    });
+    m.step(arm_state(0, ArmMode::Idle, 0.0, 0), 0);
+    m.step(arm_state(0, ArmMode::Moving, 0.5, 20 * MS), 20 * MS);
+    // A collision mid-approach: the retreat goes to a moving arm, which stays Moving.
+    let out = m.step(vision(VisionEventKind::Collision, 1, 30 * MS), 30 * MS);
+    assert_eq!(out.arm.unwrap().kind, ArmCommandKind::Retreat.code());
+    for k in 1..10 {
+        assert!(m.step(Input::Tick, (30 + 100 * k) * MS).arm.is_none());
+    }
+}
