@@ -115,11 +115,15 @@ fn main() -> ExitCode {
                             _ => {}
                         }
                     }
+                    let before = commands.counts();
                     while let Some(cmd) = commands.receive(now)? {
                         match gate.step(&cmd) {
                             Ok(()) => driver.command(&cmd).map_err(RuntimeError::Other)?,
                             Err(why) => tracing::warn!("arm command refused: {why:?}"),
                         }
+                    }
+                    if let Some(lost) = commands.counts().rejected_since(&before) {
+                        tracing::warn!("arm command rejected by the input checks: {lost}");
                     }
                     if tick.input {
                         return Ok(());

@@ -29,6 +29,24 @@ impl InputCounts {
     pub fn rejected_total(&self) -> u64 {
         self.rejected.iter().sum()
     }
+
+    /// The rejections counted since `before`, e.g. "1 stale", or `None` when there were none
+    /// (for logging the loss of a command, which is rare and matters).
+    pub fn rejected_since(&self, before: &InputCounts) -> Option<String> {
+        let parts: Vec<String> = self
+            .rejected
+            .iter()
+            .zip(&before.rejected)
+            .enumerate()
+            .filter(|(_, (now, was))| now > was)
+            .map(|(code, (now, was))| {
+                let reason = RejectReason::try_from(code as u32)
+                    .map_or_else(|_| format!("reason {code}"), |r| format!("{r:?}"));
+                format!("{} {}", now - was, reason.to_lowercase())
+            })
+            .collect();
+        (!parts.is_empty()).then(|| parts.join(", "))
+    }
 }
 
 #[derive(Debug, Clone, Copy, Default)]
@@ -189,6 +207,20 @@ mod tests {
         }
         assert_eq!(c.counts().accepted, 5);
         assert_eq!(c.counts().rejected_total(), 0);
+    }
+
+    #[test]
+    fn rejections_since_an_earlier_count_are_named() {
+        let mut c = InputCheck::new(Some(Duration::from_millis(10)));
+        let before = *c.counts();
+        assert_eq!(c.counts().rejected_since(&before), None);
+        c.reject(RejectReason::Stale);
+        c.reject(RejectReason::Stale);
+        c.reject(RejectReason::Crc);
+        assert_eq!(
+            c.counts().rejected_since(&before).as_deref(),
+            Some("2 stale, 1 crc")
+        );
     }
 
     #[test]

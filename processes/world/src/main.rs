@@ -192,8 +192,18 @@ fn main() -> ExitCode {
                 while let Some(c) = grip_in.receive(tick.now_ns)? {
                     world.apply_grip(&c);
                 }
+                let before = arm_in.counts();
                 while let Some(c) = arm_in.receive(tick.now_ns)? {
-                    world.apply_arm(&c);
+                    if !world.apply_arm(&c) {
+                        tracing::warn!(
+                            "arm command not applied: kind {} segment {} (no such segment)",
+                            c.kind,
+                            c.segment
+                        );
+                    }
+                }
+                if let Some(lost) = arm_in.counts().rejected_since(&before) {
+                    tracing::warn!("arm command rejected by the input checks: {lost}");
                 }
                 if let Some(phases) = &phase_in {
                     while let Some(e) = phases.receive(tick.now_ns)? {
