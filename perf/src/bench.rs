@@ -1039,7 +1039,7 @@ pub fn run(options: &Options) -> Result<Report> {
             me,
             peer,
         );
-        memory.shared = shared_memory(&pair.node, &[(PING, false), (PONG, false), (FRAMES, true)]);
+        memory.shared = shared_memory(&pair.node, &[PING, PONG, FRAMES]);
         soak(&mut pair, options.soak, started, &mut memory)?;
         record_resident(&mut memory, "end", started, me, peer);
         for process in ["deftgrip-bench", "deftgrip-bench-peer"] {

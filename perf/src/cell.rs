@@ -20,7 +20,7 @@ use shm_types::{
     VisionIndexes, WorldTruth, service,
 };
 
-use crate::memory::remove_leftovers;
+use crate::memory::{Resident, ServiceShm, remove_leftovers, shared_memory};
 use crate::stats::{Latency, Percentiles};
 
 /// Names of vision's stages, in `vision::stage` order.
@@ -172,6 +172,63 @@ pub struct SlipRun {
     /// The disturbance and the grasp as the graph file sets them, in words.
     #[serde(default)]
     pub protocol: String,
+    /// Resident memory of every process of the graph, sampled through the run.
+    #[serde(default)]
+    pub memory: Vec<GraphResident>,
+    /// Shared memory per service of the graph, at the end of the run.
+    #[serde(default)]
+    pub shared: Vec<ServiceShm>,
+    /// Frame size of the camera (0 × 0 without one).
+    #[serde(default)]
+    pub frame_px: [u32; 2],
+    /// Motion commands the grasp machine sent again because the arm did not start moving.
+    #[serde(default)]
+    pub arm_resends: u64,
+    /// Warnings and errors the graph's processes logged (the first [`MAX_WARNINGS`]), and
+    /// how many there were in all.
+    #[serde(default)]
+    pub warnings: Vec<String>,
+    /// All warnings and errors logged.
+    #[serde(default)]
+    pub warning_count: u64,
+}
+
+/// Warnings kept in a [`SlipRun`].
+pub const MAX_WARNINGS: usize = 20;
+
+/// Resident memory of one graph process at one moment of a slip run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct GraphResident {
+    /// Process name in the graph.
+    pub process: String,
+    /// Seconds since the observer started.
+    pub at_s: f64,
+    /// /proc/<pid>/status.
+    pub resident: Resident,
+}
+
+/// Graph processes are sampled this often during a slip run.
+pub const MEMORY_EVERY: Duration = Duration::from_secs(10);
+/// Growth is measured from the first sample at or after this (the warm-up: the first picks,
+/// iceoryx2 connections, lazily touched shared memory).
+pub const MEMORY_WARM_UP_S: f64 = 60.0;
+
+impl SlipRun {
+    /// Per process: (resident after warm-up, at the end, peak), KiB, from the samples.
+    pub fn memory_growth(&self) -> Vec<(String, Resident, Resident)> {
+        let mut names: Vec<&str> = self.memory.iter().map(|m| m.process.as_str()).collect();
+        names.sort_unstable();
+        names.dedup();
+        names
+            .into_iter()
+            .filter_map(|name| {
+                let mut mine = self.memory.iter().filter(|m| m.process == name);
+                let warm = mine.clone().find(|m| m.at_s >= MEMORY_WARM_UP_S)?;
+                let end = mine.next_back()?;
+                Some((name.to_string(), warm.resident, end.resident))
+            })
+            .collect()
+    }
 }
 
 /// Section 4.
@@ -603,6 +660,12 @@ fn analyse(rec: &Recording, label: &str, graph: &Path, seconds: f64) -> SlipRun 
         observer: String::new(),
         load: [String::new(), String::new()],
         protocol: String::new(),
+        memory: Vec::new(),
+        shared: Vec::new(),
+        frame_px: [0, 0],
+        arm_resends: 0,
+        warnings: Vec::new(),
+        warning_count: 0,
     }
 }
 
@@ -671,6 +734,9 @@ fn protocol(graph: &Graph) -> String {
 #[derive(Debug, Default)]
 struct Observed {
     rec: Recording,
+    logged: Logged,
+    memory: Vec<GraphResident>,
+    shared: Vec<ServiceShm>,
     vision_count: u64,
     gaps: [u64; 3],
     seconds: f64,
@@ -716,7 +782,22 @@ fn observe(
     let rec = &mut out.rec;
     let begin = Instant::now();
     let mut last_state_seq = 0u64;
+    let mut next_memory = Duration::ZERO;
     while begin.elapsed() < seconds {
+        take_warnings(started, &mut out.logged);
+        if begin.elapsed() >= next_memory {
+            next_memory += MEMORY_EVERY;
+            let at_s = begin.elapsed().as_secs_f64();
+            for (process, pid) in started.children.pids() {
+                if let Some(resident) = Resident::of(pid) {
+                    out.memory.push(GraphResident {
+                        process,
+                        at_s,
+                        resident,
+                    });
+                }
+            }
+        }
         let now = monotonic_ns();
         while let Some(t) = truth.receive(now).map_err(err)? {
             rec.truth.push(TruthPoint {
@@ -768,6 +849,17 @@ fn observe(
         std::thread::sleep(Duration::from_millis(1));
     }
     out.seconds = begin.elapsed().as_secs_f64();
+    for (process, pid) in started.children.pids() {
+        if let Some(resident) = Resident::of(pid) {
+            out.memory.push(GraphResident {
+                process,
+                at_s: out.seconds,
+                resident,
+            });
+        }
+    }
+    out.shared = shared_memory(&node, service::ALL);
+    take_warnings(started, &mut out.logged);
     out.gaps = [
         truth.counts().gaps,
         commands.counts().gaps,
@@ -776,12 +868,45 @@ fn observe(
     Ok(out)
 }
 
+/// What the graph's processes logged that the report shows.
+#[derive(Debug, Default)]
+struct Logged {
+    arm_resends: u64,
+    warnings: Vec<String>,
+    warning_count: u64,
+}
+
+/// Drains the lines the graph printed, keeping its warnings and errors and counting the arm
+/// commands the grasp machine had to send again.
+fn take_warnings(started: &Started, out: &mut Logged) {
+    for line in started.children.lines() {
+        if !(line.text.contains(" WARN ") || line.text.contains(" ERROR ")) {
+            continue;
+        }
+        if line.text.contains("motion command sent again") {
+            out.arm_resends += 1;
+        }
+        out.warning_count += 1;
+        if out.warnings.len() < MAX_WARNINGS {
+            out.warnings
+                .push(format!("[{}] {}", line.process, line.text));
+        }
+    }
+}
+
 /// One slip-response run of the graph at `path` for `seconds`.
 pub fn slip_run(path: &Path, label: &str, seconds: Duration) -> Result<SlipRun> {
     let load_before = crate::machine::load_average();
     let mut started = Started::start(path)?;
     let described = protocol(&started.graph);
     let with_vision = started.graph.processes.iter().any(|p| p.kind == "vision");
+    let frame_px = started
+        .graph
+        .processes
+        .iter()
+        .find(|p| p.kind == "camera")
+        .and_then(|p| started.graph.params::<Dims>(p).ok())
+        .map_or([0, 0], |d| [d.width_px, d.height_px]);
     let prefix = started.graph.prefix.clone();
     let observed = std::thread::scope(|scope| {
         scope
@@ -801,6 +926,12 @@ pub fn slip_run(path: &Path, label: &str, seconds: Duration) -> Result<SlipRun> 
     run.observer = o.grant;
     run.load = [load_before, crate::machine::load_average()];
     run.protocol = described;
+    run.memory = o.memory;
+    run.arm_resends = o.logged.arm_resends;
+    run.warnings = o.logged.warnings;
+    run.warning_count = o.logged.warning_count;
+    run.shared = o.shared;
+    run.frame_px = frame_px;
     Ok(run)
 }
 
@@ -863,6 +994,38 @@ mod tests {
             held: true,
             object_id: 1,
         }
+    }
+
+    #[test]
+    fn memory_growth_runs_from_the_first_sample_after_warm_up_to_the_last() {
+        let rec = Recording::default();
+        let mut run = analyse(&rec, "x", Path::new("g.toml"), 0.0);
+        let at = |process: &str, at_s: f64, rss_kib: u64| GraphResident {
+            process: process.into(),
+            at_s,
+            resident: Resident {
+                rss_kib,
+                ..Resident::default()
+            },
+        };
+        run.memory = vec![
+            at("slip", 0.0, 100),
+            at("world", 0.0, 500),
+            at("slip", 50.0, 200),
+            at("world", 50.0, 600),
+            at("slip", 70.0, 300),
+            at("world", 70.0, 700),
+            at("slip", 600.0, 320),
+            at("world", 600.0, 700),
+            at("camera", 10.0, 9),
+        ];
+        let g = run.memory_growth();
+        let rows: Vec<(&str, u64, u64)> = g
+            .iter()
+            .map(|(n, w, e)| (n.as_str(), w.rss_kib, e.rss_kib))
+            .collect();
+        // camera has no sample after the warm-up: no row rather than a made-up one.
+        assert_eq!(rows, [("slip", 300, 320), ("world", 700, 700)]);
     }
 
     #[test]

@@ -9,8 +9,7 @@ use iceoryx2::prelude::*;
 use runtime::Node;
 use runtime::node::{Ipc, graph_config};
 use serde::{Deserialize, Serialize};
-use shm_types::service::{Topic, full_name};
-use shm_types::{FrameHeader, TactileSample};
+use shm_types::service::{Payload, Topic, full_name};
 
 /// Resident memory of one process, KiB, from /proc/<pid>/status.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -91,52 +90,107 @@ pub struct ServiceShm {
 /// Samples of each publisher's data segment, per service.
 type SamplesPerService = BTreeMap<String, Vec<usize>>;
 
+/// The ports of one publish-subscribe service opened with its payload type `T`: each port id
+/// with the service's label, and the samples of each publisher's data segment.
+fn pubsub_ports<T: std::fmt::Debug + ZeroCopySend + 'static>(
+    node: &Node,
+    name: &ServiceName,
+    label: &str,
+    ids: &mut Vec<(String, String)>,
+    samples: &mut SamplesPerService,
+) {
+    let Ok(s) = node
+        .iceoryx()
+        .service_builder(name)
+        .publish_subscribe::<T>()
+        .open()
+    else {
+        return;
+    };
+    let config = s.dynamic_config();
+    config.list_publishers(|p| {
+        ids.push((p.publisher_id.value().to_string(), label.to_string()));
+        samples
+            .entry(label.to_string())
+            .or_default()
+            .push(p.number_of_samples);
+        CallbackProgression::Continue
+    });
+    config.list_subscribers(|p| {
+        ids.push((p.subscriber_id.value().to_string(), label.to_string()));
+        CallbackProgression::Continue
+    });
+}
+
 /// The ids of every port of `topics` (publishers, subscribers, listeners, notifiers), each with
-/// the service it belongs to: iceoryx2 names a port's files after its id.
-fn port_ids(node: &Node, topics: &[(Topic, bool)]) -> (Vec<(String, String)>, SamplesPerService) {
+/// the service it belongs to: iceoryx2 names a port's files after its id. Each service is
+/// opened with its own payload type (iceoryx2 refuses any other).
+fn port_ids(node: &Node, topics: &[Topic]) -> (Vec<(String, String)>, SamplesPerService) {
+    use shm_types::*;
     let mut ids = Vec::new();
-    let mut samples: BTreeMap<String, Vec<usize>> = BTreeMap::new();
-    for (topic, is_frame) in topics {
+    let mut samples = SamplesPerService::new();
+    for topic in topics {
         let Ok(name) = node.service_name(topic) else {
             continue;
         };
         let label = full_name(node.prefix(), topic);
-        let pubsub = label.clone();
-        let mut add_pubsub =
-            |config: &iceoryx2::service::dynamic_config::publish_subscribe::DynamicConfig<_>| {
-                config.list_publishers(|p| {
-                    ids.push((p.publisher_id.value().to_string(), pubsub.clone()));
-                    samples
-                        .entry(pubsub.clone())
-                        .or_default()
-                        .push(p.number_of_samples);
-                    CallbackProgression::Continue
-                });
-                config.list_subscribers(|p| {
-                    ids.push((p.subscriber_id.value().to_string(), pubsub.clone()));
-                    CallbackProgression::Continue
-                });
+        macro_rules! typed {
+            ($($t:ty),+) => {
+                match topic.payload {
+                    Payload::Frame => {
+                        if let Ok(s) = node
+                            .iceoryx()
+                            .service_builder(&name)
+                            .publish_subscribe::<[u8]>()
+                            .user_header::<FrameHeader>()
+                            .open()
+                        {
+                            let config = s.dynamic_config();
+                            config.list_publishers(|p| {
+                                ids.push((p.publisher_id.value().to_string(), label.clone()));
+                                samples.entry(label.clone()).or_default().push(p.number_of_samples);
+                                CallbackProgression::Continue
+                            });
+                            config.list_subscribers(|p| {
+                                ids.push((p.subscriber_id.value().to_string(), label.clone()));
+                                CallbackProgression::Continue
+                            });
+                        }
+                    }
+                    // The type names follow `deftgrip.<Type>.v1` (shm-types' `type_name`).
+                    $(Payload::Message(type_name)
+                        if type_name == concat!("deftgrip.", stringify!($t), ".v1") =>
+                    {
+                        pubsub_ports::<$t>(node, &name, &label, &mut ids, &mut samples);
+                    })+
+                    Payload::Message(_) => {}
+                }
             };
-        let builder = node.iceoryx().service_builder(&name);
-        if *is_frame {
-            if let Ok(s) = builder
-                .publish_subscribe::<[u8]>()
-                .user_header::<FrameHeader>()
-                .open()
-            {
-                add_pubsub(s.dynamic_config());
-            }
-        } else if let Ok(s) = builder.publish_subscribe::<TactileSample>().open() {
-            add_pubsub(s.dynamic_config());
         }
+        typed!(
+            TactileSample,
+            VisionIndexes,
+            VisionEvent,
+            SlipState,
+            GripCommand,
+            ArmCommand,
+            PhaseEvent,
+            ActuatorState,
+            ArmState,
+            WorldTruth,
+            SceneState,
+            Health,
+            Heartbeat,
+            BudgetViolation,
+            SafetyOrder
+        );
         if let Ok(s) = node.iceoryx().service_builder(&name).event().open() {
-            let event = label.clone();
             s.dynamic_config().list_listeners(|p| {
-                ids.push((p.listener_id.value().to_string(), event.clone()));
+                ids.push((p.listener_id.value().to_string(), label.clone()));
                 CallbackProgression::Continue
             });
             s.dynamic_config().list_notifiers(|p| {
-                ids.push((p.notifier_id.value().to_string(), event.clone()));
+                ids.push((p.notifier_id.value().to_string(), label.clone()));
                 CallbackProgression::Continue
             });
         }
@@ -144,9 +198,9 @@ fn port_ids(node: &Node, topics: &[(Topic, bool)]) -> (Vec<(String, String)>, Sa
     (ids, samples)
 }
 
-/// Every /dev/shm file of the benchmark's prefix, grouped by the service of `topics` whose
-/// service or port id its name carries (`(topic, is_frame_service)`).
-pub fn shared_memory(node: &Node, topics: &[(Topic, bool)]) -> Vec<ServiceShm> {
+/// Every /dev/shm file of `node`'s prefix, grouped by the service of `topics` whose service or
+/// port id its name carries.
+pub fn shared_memory(node: &Node, topics: &[Topic]) -> Vec<ServiceShm> {
     let prefix = node.prefix();
     let mut files = prefix_files(prefix);
     files.sort_by(|a, b| a.name.cmp(&b.name));

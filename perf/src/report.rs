@@ -340,29 +340,8 @@ impl Report {
              what is mapped, `allocated` what tmpfs backs with pages so far):\n\n\
              | service | files | samples per publisher | size MiB | allocated MiB |\n|---|---:|---:|---:|---:|"
         );
-        for s in &mem.shared {
-            let _ = writeln!(
-                o,
-                "| {} | {} | {} | {:.2} | {:.2} |",
-                s.service,
-                s.files.len(),
-                s.publisher_samples
-                    .iter()
-                    .map(ToString::to_string)
-                    .collect::<Vec<_>>()
-                    .join(", "),
-                s.size_bytes as f64 / 1_048_576.0,
-                s.allocated_bytes as f64 / 1_048_576.0
-            );
-        }
-        let total: u64 = mem.shared.iter().map(|s| s.size_bytes).sum();
-        let alloc: u64 = mem.shared.iter().map(|s| s.allocated_bytes).sum();
-        let _ = writeln!(
-            o,
-            "| **total** | | | {:.2} | {:.2} |",
-            total as f64 / 1_048_576.0,
-            alloc as f64 / 1_048_576.0
-        );
+        shm_rows(&mut o, &mem.shared);
+        self.graph_memory_markdown(&mut o);
         let _ = writeln!(o, "\nRegenerate with `{}`.", self.command);
         o
     }
@@ -604,8 +583,101 @@ impl Report {
                 );
             }
         }
+        for r in &s.runs {
+            let _ = writeln!(
+                o,
+                "\n- {}: the graph logged {} warnings or errors; the grasp machine sent a motion command \
+                 again {} times because the arm had not started moving within `arm_ack_ms`.",
+                r.label, r.warning_count, r.arm_resends
+            );
+            for w in &r.warnings {
+                let _ = writeln!(o, "  - `{}`", w.replace('`', "'"));
+            }
+            if r.warning_count > r.warnings.len() as u64 {
+                let _ = writeln!(
+                    o,
+                    "  - … {} more",
+                    r.warning_count - r.warnings.len() as u64
+                );
+            }
+        }
         if !s.errors.is_empty() {
             let _ = writeln!(o, "\nErrors: {}", s.errors.join("; "));
         }
     }
+
+    /// Section 5's part on the graph processes, sampled through the slip runs.
+    fn graph_memory_markdown(&self, o: &mut String) {
+        for r in self.slip.runs.iter().filter(|r| !r.memory.is_empty()) {
+            let frame = if r.frame_px[0] > 0 {
+                format!(", camera frames {}×{}", r.frame_px[0], r.frame_px[1])
+            } else {
+                String::new()
+            };
+            let last = r.memory.iter().map(|m| m.at_s).fold(0.0, f64::max);
+            let _ = writeln!(
+                o,
+                "\n### The graph's processes, slip run {} ({}{frame})\n\n\
+                 Every process of `{}` read every {} s through the {:.0} s run; growth is from the first \
+                 sample after {:.0} s of warm-up to the last, at {:.0} s (KiB).\n\n\
+                 | process | VmRSS after warm-up | VmRSS at end | growth | anon growth | VmHWM | shmem at end |\n\
+                 |---|---:|---:|---:|---:|---:|---:|",
+                r.label,
+                r.graph,
+                r.graph,
+                crate::cell::MEMORY_EVERY.as_secs(),
+                r.seconds,
+                crate::cell::MEMORY_WARM_UP_S,
+                last
+            );
+            for (name, warm, end) in r.memory_growth() {
+                let _ = writeln!(
+                    o,
+                    "| {name} | {} | {} | {:+} | {:+} | {} | {} |",
+                    warm.rss_kib,
+                    end.rss_kib,
+                    end.rss_kib as i64 - warm.rss_kib as i64,
+                    end.anon_kib as i64 - warm.anon_kib as i64,
+                    end.peak_kib,
+                    end.shmem_kib
+                );
+            }
+            if r.shared.is_empty() {
+                continue;
+            }
+            let _ = writeln!(
+                o,
+                "\nShared memory per service of that graph at the end of the run:\n\n\
+                 | service | files | samples per publisher | size MiB | allocated MiB |\n|---|---:|---:|---:|---:|"
+            );
+            shm_rows(o, &r.shared);
+        }
+    }
+}
+
+/// Rows of a shared-memory table, with the total.
+fn shm_rows(o: &mut String, shared: &[ServiceShm]) {
+    for s in shared {
+        let _ = writeln!(
+            o,
+            "| {} | {} | {} | {:.2} | {:.2} |",
+            s.service,
+            s.files.len(),
+            s.publisher_samples
+                .iter()
+                .map(ToString::to_string)
+                .collect::<Vec<_>>()
+                .join(", "),
+            s.size_bytes as f64 / 1_048_576.0,
+            s.allocated_bytes as f64 / 1_048_576.0
+        );
+    }
+    let total: u64 = shared.iter().map(|s| s.size_bytes).sum();
+    let alloc: u64 = shared.iter().map(|s| s.allocated_bytes).sum();
+    let _ = writeln!(
+        o,
+        "| **total** | | | {:.2} | {:.2} |",
+        total as f64 / 1_048_576.0,
+        alloc as f64 / 1_048_576.0
+    );
 }

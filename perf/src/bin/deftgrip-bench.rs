@@ -17,7 +17,9 @@ struct Args {
     /// Folder for the report.
     #[arg(long, default_value = "perf/results")]
     out: PathBuf,
-    /// Length of the memory soak, e.g. "10m", "30 s" (default 10 s, 2 s with --quick).
+    /// Length of the frame-and-message memory soak of the two benchmark processes, e.g. "10m",
+    /// "30 s" (default 10 s, 2 s with --quick). The graph's own processes are measured through
+    /// the slip runs.
     #[arg(long)]
     soak: Option<String>,
     /// iceoryx2 isolation prefix (default: bench<pid>).
@@ -27,8 +29,8 @@ struct Args {
     /// both CPUs, so do not use it on a machine others are using.
     #[arg(long, value_parser = clap::value_parser!(i32).range(1..=99))]
     fifo: Option<i32>,
-    /// Length of each slip-response run (§4), e.g. "10m", "300 s" (default 300 s, 30 s with
-    /// --quick).
+    /// Length of each slip-response run (§4), e.g. "10m", "300 s" (default 18 min, enough for
+    /// 1000 judged slips per configuration at about one a second; 30 s with --quick).
     #[arg(long)]
     slip_run: Option<String>,
     /// Only sections 3 and 4 (vision and slip response).
@@ -91,7 +93,7 @@ fn main() -> ExitCode {
             return ExitCode::from(2);
         }
         None if args.quick => std::time::Duration::from_secs(30),
-        None => std::time::Duration::from_secs(300),
+        None => std::time::Duration::from_secs(18 * 60),
     };
     let prefix = args
         .prefix
