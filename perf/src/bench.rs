@@ -100,7 +100,32 @@ pub struct Options {
     pub cell_only: bool,
     /// Only section 4 (the slip response); implies `cell_only`.
     pub slip_only: bool,
+    /// Only this slip configuration (`without` or `with` vision); `None` runs both.
+    pub slip_config: Option<SlipConfig>,
 }
+
+/// One of the two configurations of section 4.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SlipConfig {
+    /// `perf/graphs/slip-disturb.toml`.
+    WithoutVision,
+    /// `perf/graphs/slip-disturb-vision.toml`.
+    WithVision,
+}
+
+/// The graph file and label of each configuration of section 4.
+pub const SLIP_CONFIGS: [(SlipConfig, &str, &str); 2] = [
+    (
+        SlipConfig::WithoutVision,
+        "slip-disturb.toml",
+        "without vision",
+    ),
+    (
+        SlipConfig::WithVision,
+        "slip-disturb-vision.toml",
+        "with vision on CPU 0 (640×480, camera at 30 fps)",
+    ),
+];
 
 /// Parses the length of the memory soak: the graph file's durations (`"30 s"`, `"500 ms"`) or
 /// minutes (`"10m"`, `"10 min"`), up to 10 hours.
@@ -938,13 +963,10 @@ pub fn run_slip(options: &Options) -> SlipBench {
     let started = Instant::now();
     let mut runs = Vec::new();
     let mut errors = Vec::new();
-    for (file, label) in [
-        ("slip-disturb.toml", "without vision"),
-        (
-            "slip-disturb-vision.toml",
-            "with vision on CPU 0 (640×480, camera at 30 fps)",
-        ),
-    ] {
+    for (config, file, label) in SLIP_CONFIGS {
+        if options.slip_config.is_some_and(|c| c != config) {
+            continue;
+        }
         let graph = cell::graphs_dir().join(file);
         eprintln!(
             "deftgrip-bench: slip response {label}, {:.0} s",
@@ -1009,6 +1031,7 @@ pub fn run(options: &Options) -> Result<Report> {
     let grant = rt::apply(
         RtRequest {
             cpu: main_cpu,
+            priority: options.fifo,
             ..RtRequest::default()
         },
         false,
@@ -1057,8 +1080,8 @@ pub fn run(options: &Options) -> Result<Report> {
         remove_leftovers(&options.prefix);
     }
     let mut notes = vec![
-        "The machine was shared with other builds during the run: tails (p99.9 and beyond) include their \
-         interference. Load averages above show how busy it was."
+        "Whatever else ran on the machine shows in the load averages above; the tails (p99.9 and \
+         beyond) include its interference."
             .to_string(),
         format!(
             "{}; pinning as listed. iceoryx2 0.10.0, ipc service (events: Unix datagram socket + \
@@ -1133,7 +1156,40 @@ pub fn rerender(mut report: Report) -> Report {
 /// A `--slip-only` report completed from an `earlier` one: sections 1, 2, 3 and 5 and the
 /// two-process pinning are taken from it (with a note naming its run), section 4 and the
 /// machine and load figures are this run's; the headline is recomputed from the result.
+///
+/// When this run measured only some of section 4's configurations, the others come from
+/// `earlier` too, in the order of [`SLIP_CONFIGS`], and a note says which.
 pub fn keep_sections(mut report: Report, earlier: Report) -> Report {
+    let measured: Vec<String> = report.slip.runs.iter().map(|r| r.label.clone()).collect();
+    let kept: Vec<cell::SlipRun> = earlier
+        .slip
+        .runs
+        .iter()
+        .filter(|r| !measured.contains(&r.label))
+        .cloned()
+        .collect();
+    let kept_runs = !kept.is_empty();
+    if kept_runs {
+        report.notes.push(format!(
+            "Section 4's run{} {} {} from the run started {}, kept by `--keep`; {} measured by this run.",
+            if kept.len() > 1 { "s" } else { "" },
+            kept.iter()
+                .map(|r| format!("*{}*", r.label))
+                .collect::<Vec<_>>()
+                .join(" and "),
+            if kept.len() > 1 { "are" } else { "is" },
+            earlier.started_at,
+            measured
+                .iter()
+                .map(|l| format!("*{l}*"))
+                .collect::<Vec<_>>()
+                .join(" and "),
+        ));
+        report.slip.runs.extend(kept);
+        let order = |label: &str| SLIP_CONFIGS.iter().position(|(_, _, l)| *l == label);
+        report.slip.runs.sort_by_key(|r| order(&r.label));
+        report.slip.wall_s += earlier.slip.wall_s;
+    }
     report.messages = earlier.messages;
     report.frames = earlier.frames;
     report.memory = earlier.memory;
@@ -1142,12 +1198,13 @@ pub fn keep_sections(mut report: Report, earlier: Report) -> Report {
     report.notes.retain(|n| !n.starts_with("`--slip-only`"));
     report.notes.push(format!(
         "Sections 1, 2, 3 and 5 (and the pinning above) are those of the run started {} (`{}`, {:.0} s; \
-         load average {} at its start, {} at its end), kept by `--keep`; section 4 was measured by this run.",
+         load average {} at its start, {} at its end), kept by `--keep`; section 4 was measured by this run{}.",
         earlier.started_at,
         earlier.command,
         earlier.duration_s,
         earlier.machine.load_at_start,
-        earlier.load_at_end
+        earlier.load_at_end,
+        if kept_runs { " (but for the run the note above names)" } else { "" }
     ));
     rerender(report)
 }

@@ -54,6 +54,7 @@ pub fn run(args: &PeerArgs) -> Result<()> {
     let grant = rt::apply(
         RtRequest {
             cpu: args.cpu,
+            priority: args.priority,
             ..RtRequest::default()
         },
         false,

@@ -619,9 +619,12 @@ impl Report {
                 o,
                 "\n### The graph's processes, slip run {} ({}{frame})\n\n\
                  Every process of `{}` read every {} s through the {:.0} s run; growth is from the first \
-                 sample after {:.0} s of warm-up to the last, at {:.0} s (KiB).\n\n\
-                 | process | VmRSS after warm-up | VmRSS at end | growth | anon growth | VmHWM | shmem at end |\n\
-                 |---|---:|---:|---:|---:|---:|---:|",
+                 sample after {:.0} s of warm-up to the last, at {:.0} s (KiB). `anon` is heap and stacks, \
+                 where a leak would show; `shmem` is pages of iceoryx2 segments touched for the first time \
+                 (a frame publisher cycles through its loan slots, so its subscribers touch new slots \
+                 for a while), which VmRSS counts too.\n\n\
+                 | process | VmRSS after warm-up | VmRSS at end | growth | anon growth | shmem growth | VmHWM | shmem at end |\n\
+                 |---|---:|---:|---:|---:|---:|---:|---:|",
                 r.label,
                 r.graph,
                 r.graph,
@@ -633,11 +636,12 @@ impl Report {
             for (name, warm, end) in r.memory_growth() {
                 let _ = writeln!(
                     o,
-                    "| {name} | {} | {} | {:+} | {:+} | {} | {} |",
+                    "| {name} | {} | {} | {:+} | {:+} | {:+} | {} | {} |",
                     warm.rss_kib,
                     end.rss_kib,
                     end.rss_kib as i64 - warm.rss_kib as i64,
                     end.anon_kib as i64 - warm.anon_kib as i64,
+                    end.shmem_kib as i64 - warm.shmem_kib as i64,
                     end.peak_kib,
                     end.shmem_kib
                 );

@@ -28,6 +28,7 @@ fn the_control_copy_is_slower_than_the_loan_and_the_loan_beats_one_memcpy() {
         vision_graph: Duration::ZERO,
         cell_only: false,
         slip_only: false,
+        slip_config: None,
     };
     let report = perf::bench::run(&options).expect("the frame benchmark runs");
     let large = report.frames.sizes.last().expect("a large size");

@@ -43,6 +43,10 @@ struct Args {
     /// report written is whole.
     #[arg(long, requires = "slip_only")]
     keep: Option<PathBuf>,
+    /// With --slip-only: measure only this configuration of section 4 (`without` or `with`
+    /// vision); with --keep, the other one comes from the earlier report.
+    #[arg(long, requires = "slip_only", value_parser = ["without", "with"])]
+    slip_config: Option<String>,
     /// Re-render a report from its JSON (recomputing the headline) instead of measuring.
     #[arg(long)]
     render: Option<PathBuf>,
@@ -120,6 +124,10 @@ fn main() -> ExitCode {
         vision_graph: std::time::Duration::from_secs(if args.quick { 5 } else { 20 }),
         cell_only: args.cell_only,
         slip_only: args.slip_only,
+        slip_config: args.slip_config.as_deref().map(|c| match c {
+            "with" => perf::bench::SlipConfig::WithVision,
+            _ => perf::bench::SlipConfig::WithoutVision,
+        }),
     };
     // Read the earlier report before measuring, so a bad path fails at once.
     let earlier = match args.keep.as_ref().map(|p| {
