@@ -214,7 +214,8 @@ pub const MEMORY_EVERY: Duration = Duration::from_secs(10);
 pub const MEMORY_WARM_UP_S: f64 = 60.0;
 
 impl SlipRun {
-    /// Per process: (resident after warm-up, at the end, peak), KiB, from the samples.
+    /// Per process: (name, resident memory at the first sample after the warm-up, at the last
+    /// sample). A process with no sample after the warm-up has no row.
     pub fn memory_growth(&self) -> Vec<(String, Resident, Resident)> {
         let mut names: Vec<&str> = self.memory.iter().map(|m| m.process.as_str()).collect();
         names.sort_unstable();
@@ -787,16 +788,7 @@ fn observe(
         take_warnings(started, &mut out.logged);
         if begin.elapsed() >= next_memory {
             next_memory += MEMORY_EVERY;
-            let at_s = begin.elapsed().as_secs_f64();
-            for (process, pid) in started.children.pids() {
-                if let Some(resident) = Resident::of(pid) {
-                    out.memory.push(GraphResident {
-                        process,
-                        at_s,
-                        resident,
-                    });
-                }
-            }
+            sample_memory(started, begin.elapsed().as_secs_f64(), &mut out.memory);
         }
         let now = monotonic_ns();
         while let Some(t) = truth.receive(now).map_err(err)? {
@@ -849,15 +841,7 @@ fn observe(
         std::thread::sleep(Duration::from_millis(1));
     }
     out.seconds = begin.elapsed().as_secs_f64();
-    for (process, pid) in started.children.pids() {
-        if let Some(resident) = Resident::of(pid) {
-            out.memory.push(GraphResident {
-                process,
-                at_s: out.seconds,
-                resident,
-            });
-        }
-    }
+    sample_memory(started, out.seconds, &mut out.memory);
     out.shared = shared_memory(&node, service::ALL);
     take_warnings(started, &mut out.logged);
     out.gaps = [
@@ -866,6 +850,19 @@ fn observe(
         states.counts().gaps,
     ];
     Ok(out)
+}
+
+/// Reads the resident memory of every process of the graph at `at_s`.
+fn sample_memory(started: &Started, at_s: f64, memory: &mut Vec<GraphResident>) {
+    for (process, pid) in started.children.pids() {
+        if let Some(resident) = Resident::of(pid) {
+            memory.push(GraphResident {
+                process,
+                at_s,
+                resident,
+            });
+        }
+    }
 }
 
 /// What the graph's processes logged that the report shows.

@@ -90,38 +90,6 @@ pub struct ServiceShm {
 /// Samples of each publisher's data segment, per service.
 type SamplesPerService = BTreeMap<String, Vec<usize>>;
 
-/// The ports of one publish-subscribe service opened with its payload type `T`: each port id
-/// with the service's label, and the samples of each publisher's data segment.
-fn pubsub_ports<T: std::fmt::Debug + ZeroCopySend + 'static>(
-    node: &Node,
-    name: &ServiceName,
-    label: &str,
-    ids: &mut Vec<(String, String)>,
-    samples: &mut SamplesPerService,
-) {
-    let Ok(s) = node
-        .iceoryx()
-        .service_builder(name)
-        .publish_subscribe::<T>()
-        .open()
-    else {
-        return;
-    };
-    let config = s.dynamic_config();
-    config.list_publishers(|p| {
-        ids.push((p.publisher_id.value().to_string(), label.to_string()));
-        samples
-            .entry(label.to_string())
-            .or_default()
-            .push(p.number_of_samples);
-        CallbackProgression::Continue
-    });
-    config.list_subscribers(|p| {
-        ids.push((p.subscriber_id.value().to_string(), label.to_string()));
-        CallbackProgression::Continue
-    });
-}
-
 /// The ids of every port of `topics` (publishers, subscribers, listeners, notifiers), each with
 /// the service it belongs to: iceoryx2 names a port's files after its id. Each service is
 /// opened with its own payload type (iceoryx2 refuses any other).
@@ -134,34 +102,41 @@ fn port_ids(node: &Node, topics: &[Topic]) -> (Vec<(String, String)>, SamplesPer
             continue;
         };
         let label = full_name(node.prefix(), topic);
+        let mut add_pubsub =
+            |config: &iceoryx2::service::dynamic_config::publish_subscribe::DynamicConfig<_>| {
+                config.list_publishers(|p| {
+                    ids.push((p.publisher_id.value().to_string(), label.clone()));
+                    samples
+                        .entry(label.clone())
+                        .or_default()
+                        .push(p.number_of_samples);
+                    CallbackProgression::Continue
+                });
+                config.list_subscribers(|p| {
+                    ids.push((p.subscriber_id.value().to_string(), label.clone()));
+                    CallbackProgression::Continue
+                });
+            };
+        let builder = || node.iceoryx().service_builder(&name);
         macro_rules! typed {
             ($($t:ty),+) => {
                 match topic.payload {
                     Payload::Frame => {
-                        if let Ok(s) = node
-                            .iceoryx()
-                            .service_builder(&name)
+                        if let Ok(s) = builder()
                             .publish_subscribe::<[u8]>()
                             .user_header::<FrameHeader>()
                             .open()
                         {
-                            let config = s.dynamic_config();
-                            config.list_publishers(|p| {
-                                ids.push((p.publisher_id.value().to_string(), label.clone()));
-                                samples.entry(label.clone()).or_default().push(p.number_of_samples);
-                                CallbackProgression::Continue
-                            });
-                            config.list_subscribers(|p| {
-                                ids.push((p.subscriber_id.value().to_string(), label.clone()));
-                                CallbackProgression::Continue
-                            });
+                            add_pubsub(s.dynamic_config());
                         }
                     }
                     // The type names follow `deftgrip.<Type>.v1` (shm-types' `type_name`).
                     $(Payload::Message(type_name)
                         if type_name == concat!("deftgrip.", stringify!($t), ".v1") =>
                     {
-                        pubsub_ports::<$t>(node, &name, &label, &mut ids, &mut samples);
+                        if let Ok(s) = builder().publish_subscribe::<$t>().open() {
+                            add_pubsub(s.dynamic_config());
+                        }
                     })+
                     Payload::Message(_) => {}
                 }

@@ -589,17 +589,11 @@ impl GraspMachine {
         }
         self.arm_wait = None;
         self.counts.arm_unanswered += 1;
-        let mut give_up = Outputs::default();
         if self.phase == Phase::Transport {
-            self.safe_hold(now_ns, now_ns, &mut give_up);
+            self.safe_hold(now_ns, now_ns, out);
         } else {
-            self.fail(now_ns, now_ns, &mut give_up);
+            self.fail(now_ns, now_ns, out);
         }
-        if give_up.grip.is_some() {
-            out.grip = give_up.grip;
-        }
-        out.arm = give_up.arm.or(out.arm);
-        out.phase = give_up.phase;
     }
 
     fn transition(&mut self, input: Input, now_ns: u64) -> Outputs {

@@ -146,8 +146,7 @@ fn main() -> ExitCode {
                             tracing::error!(
                                 "the arm did not answer a motion command sent {} times: pick given up ({})",
                                 params.arm_resends + 1,
-                                shm_types::Phase::try_from(machine.phase().code())
-                                    .map_or("?", |x| x.name())
+                                machine.phase().name()
                             );
                         } else {
                             tracing::warn!(
