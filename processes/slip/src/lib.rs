@@ -24,7 +24,13 @@
 //!   crush guard. The regulator knows when it raised F_G: for `blank_after_increase_ms` after each
 //!   increase, d̂ is kept out of the buffers D_i (eq. 4) and β = 0; the buffers then refill with m
 //!   samples taken after the force loop settled, so a slip that goes on is measured again and
-//!   raises F_G again.
+//!   raises F_G again. Only a rise that *could* read as slip blanks: by eqs. (3), (5) and (8), a
+//!   step ΔF on every tactel within one sample gives ‖F‖∞ = ΔF² max_i (1/d_i Σ_{j≠i} 1/d_j),
+//!   so a rise (accumulated since the last blanking) below √(H / max_i(…)) cannot exceed H
+//!   however the hand applies it ([`smallest_readable_rise_n`]). The first read of a slip that
+//!   is just beginning is small (β a little above H, α β of hundredths of a newton); blanking on
+//!   it would blind the detector for the next 50 ms plus m samples, exactly while that slip
+//!   grows, and the paper's regulator "will respond whenever the slip signal is present" (§VII).
 //! - **A relative floor on d_i^max.** Eq. (3) normalises each tactel by its own d_i^max; a tactel
 //!   far from the centre of pressure sees only sensor noise during probing, and its small d_max
 //!   turns that noise into d_i of order one, whose n − 1 off-diagonal products sum above H. At the
@@ -105,7 +111,8 @@ pub struct SlipParams {
     /// D_i and β = 0, so the hand applying the raised setpoint (a derivative common to every
     /// tactel) is not read as slip; then m fresh samples refill the buffers. Milliseconds; 0 =
     /// no blanking. Default 50 ms: m = 5 sample periods at 100 Hz, the settling time of the
-    /// cell's force loop.
+    /// cell's force loop. Only a rise that could read as slip blanks (the rises since the last
+    /// blanking add up to at least [`Regulator::readable_rise_n`]).
     pub blank_after_increase_ms: u64,
     /// At the end of probing every d_i^max is raised to at least this fraction of the largest
     /// d_j^max (and to `d_max_floor_n`), so a tactel that saw only noise does not amplify it in
@@ -353,6 +360,30 @@ pub fn floor_d_max(d_max: &mut [f32], floor_n: f32, relative: f64) {
     }
 }
 
+/// The smallest step ΔF, newtons, on every tactel at once that can read as slip: with the step in
+/// one row of X (eq. 3: x_i = ΔF / d_i^max) and the other rows zero, eq. (5) gives
+/// Γ_ij = ΔF² / (d_i d_j) and eq. (8) ‖F‖∞ = ΔF² max_i (1/d_i Σ_{j≠i} 1/d_j); β > 0 needs
+/// ‖F‖∞ > H, so any smaller step (or the same rise spread over several samples, which gives
+/// less) leaves β = 0. Every tactel taking the whole ΔF is the worst case: tactels sharing a
+/// pad each see a part of it.
+pub fn smallest_readable_rise_n(d_max: &[f32], threshold_h: f64) -> f64 {
+    let mut worst = 0.0f64;
+    for (i, &d_i) in d_max.iter().enumerate() {
+        let others: f64 = d_max
+            .iter()
+            .enumerate()
+            .filter(|&(j, _)| j != i)
+            .map(|(_, &d_j)| 1.0 / f64::from(d_j))
+            .sum();
+        worst = worst.max(others / f64::from(d_i));
+    }
+    if worst > 0.0 && worst.is_finite() {
+        (threshold_h / worst).sqrt()
+    } else {
+        0.0
+    }
+}
+
 /// The last m values of d̂_i of every tactel (the buffers D_i of §IV-E), newest at `head`.
 #[derive(Debug, Clone)]
 struct Buffers {
@@ -415,6 +446,10 @@ pub struct Regulator {
     desired_n: f32,
     beta_sum: f64,
     blank_until_ns: Option<u64>,
+    /// F_G when the detector was last blanked (or the lift began): rises are measured from it.
+    blanked_at_n: f32,
+    /// The smallest rise of F_G that can read as slip, from d_max (0 before probing ends).
+    readable_rise_n: f32,
     x: Matrix,
     gamma: Matrix,
 }
@@ -433,6 +468,8 @@ impl Regulator {
             desired_n: params.desired_n,
             beta_sum: 0.0,
             blank_until_ns: None,
+            blanked_at_n: params.desired_n,
+            readable_rise_n: 0.0,
             x: Matrix::zeros(params.buffer_m, params.n_tactels),
             gamma: Matrix::zeros(MAX_DIM, MAX_DIM),
         })
@@ -459,6 +496,12 @@ impl Regulator {
         self.blank_until_ns
     }
 
+    /// The smallest rise of F_G, newtons, that blanks the detector: below it the hand applying
+    /// the rise cannot read as slip ([`smallest_readable_rise_n`] of d_max and H).
+    pub fn readable_rise_n(&self) -> f32 {
+        self.readable_rise_n
+    }
+
     /// Whether a sample has the number of tactels this regulator was configured for.
     pub fn accepts(&self, sample: &TactileSample) -> bool {
         sample.n_tactels as usize == self.params.n_tactels
@@ -469,6 +512,7 @@ impl Regulator {
         self.d_max = [0.0; MAX_TACTELS];
         self.beta_sum = 0.0;
         self.blank_until_ns = None;
+        self.blanked_at_n = self.desired_n;
         self.stage = Stage::Probing {
             end_ns: now_ns.saturating_add(self.params.probe_ms * 1_000_000),
         };
@@ -486,6 +530,7 @@ impl Regulator {
         }
         self.beta_sum = 0.0;
         self.blank_until_ns = None;
+        self.blanked_at_n = self.desired_n;
         match self.stage {
             Stage::Calibrated | Stage::Lifting => self.stage = Stage::Lifting,
             Stage::Probing { .. } => {
@@ -504,6 +549,8 @@ impl Regulator {
             self.params.d_max_floor_n,
             self.params.d_max_relative_floor,
         );
+        self.readable_rise_n =
+            smallest_readable_rise_n(&self.d_max[..n], self.params.threshold_h) as f32;
     }
 
     /// Forgets the grasp: calibration, buffers, Σβ and F_des (back to the configured one).
@@ -516,6 +563,8 @@ impl Regulator {
         self.desired_n = self.params.desired_n;
         self.beta_sum = 0.0;
         self.blank_until_ns = None;
+        self.blanked_at_n = self.desired_n;
+        self.readable_rise_n = 0.0;
     }
 
     /// Follows the grasp phase machine: entering `Probe` starts the probing period, entering
@@ -598,9 +647,15 @@ impl Regulator {
                 self.beta_sum,
                 self.params.crush_guard_n,
             );
-            if after_n > before_n && self.params.blank_after_increase_ms > 0 {
+            // Blank only once the rise since the last blanking can read as slip; a smaller one
+            // is left to accumulate, so the hand never applies a readable rise unblanked.
+            if after_n > before_n
+                && self.params.blank_after_increase_ms > 0
+                && after_n - self.blanked_at_n >= self.readable_rise_n
+            {
                 self.blank_until_ns =
                     Some(now_ns.saturating_add(self.params.blank_after_increase_ms * 1_000_000));
+                self.blanked_at_n = after_n;
                 self.buffers.clear();
             }
         }

@@ -704,3 +704,81 @@ fn blanking_and_relative_floor_out_of_range_are_refused() {
     .unwrap_err();
     assert_eq!(e.key, "blank_after_increase_ms");
 }
+
+#[test]
+fn the_smallest_readable_rise_is_the_one_sample_step_that_reaches_h() {
+    // d_max = (0.1, 0.2), H = 0.05: max_i (1/d_i Σ_{j≠i} 1/d_j) = 1/(0.1 · 0.2) = 50, so
+    // ΔF = √(0.05 / 50) ≈ 0.0316 N. Checked through eqs. (3), (5) and (8) themselves: that step
+    // in one row of X gives ‖F‖∞ = H, and a step 1 % larger gives more.
+    let d_max = [0.1f32, 0.2];
+    let rise = smallest_readable_rise_n(&d_max, 0.05);
+    assert!((rise - (0.05f64 / 50.0).sqrt()).abs() < 1e-6, "rise {rise}");
+    let norm = |step: f64| {
+        let mut rows = vec![vec![0.0; 2]; 5];
+        rows[0] = d_max.iter().map(|&d| step / f64::from(d)).collect();
+        let rows: Vec<&[f64]> = rows.iter().map(Vec::as_slice).collect();
+        let mut g = Matrix::zeros(0, 0);
+        gamma(&Matrix::from_rows(&rows), Covariance::Tactel, &mut g);
+        off_diagonal_inf_norm(&g)
+    };
+    assert!((norm(rise) - 0.05).abs() < 1e-9, "‖F‖∞ {}", norm(rise));
+    assert!(norm(rise * 1.01) > 0.05);
+    // Three tactels: the middle one's row sums two products.
+    let three = smallest_readable_rise_n(&[0.1, 0.1, 0.1], 0.05);
+    assert!(
+        (three - (0.05f64 / 200.0).sqrt()).abs() < 1e-6,
+        "rise {three}"
+    );
+}
+
+#[test]
+fn a_rise_too_small_to_read_as_slip_does_not_blank_the_detector() {
+    // d_max = 0.1 N on both tactels, so a rise below √(H / 100) ≈ 0.022 N cannot read as slip.
+    // One correlated step of 0.0245 N on both (‖F‖∞ ≈ 0.06 > H) stays in the 5 buffers for 5
+    // samples: each read raises F_G by α β ≈ 0.006 N. Blanking on the first would blind the
+    // detector for 50 ms + m samples while a beginning slip grows; instead the rises add up and
+    // the fourth, once the sum can read as slip, blanks.
+    let p = SlipParams {
+        probe_ms: 200,
+        d_max_relative_floor: 0.0,
+        ..SlipParams::default()
+    };
+    let mut r = Regulator::new(&p).unwrap();
+    r.start_probe(0);
+    let mut seq = 0;
+    let mut t = 0;
+    let mut feed = |r: &mut Regulator, f: f32| {
+        seq += 1;
+        t += 10 * MS;
+        r.step(&sample(&[f, f], t, seq), t)
+    };
+    for k in 0..20 {
+        feed(&mut r, if k % 2 == 0 { 2.0 } else { 2.1 });
+    }
+    // Probing is over; quiet samples flush its derivatives out of the buffers before the lift.
+    for _ in 0..6 {
+        feed(&mut r, 2.1);
+    }
+    assert_eq!(r.stage(), Stage::Calibrated);
+    r.start_lift(2.0);
+    let rise = r.readable_rise_n();
+    assert!((rise - 0.02236).abs() < 1e-3, "readable rise {rise}");
+    let s = feed(&mut r, 2.1);
+    assert_eq!(s.flags & SlipState::SLIP, 0);
+    let mut reads = Vec::new();
+    for _ in 0..5 {
+        let s = feed(&mut r, 2.1245);
+        reads.push((s.beta, s.setpoint_n, r.blank_until_ns().is_some()));
+        if r.blank_until_ns().is_some() {
+            break;
+        }
+    }
+    let blanked: Vec<bool> = reads.iter().map(|x| x.2).collect();
+    assert_eq!(blanked, [false, false, false, true], "{reads:?}");
+    assert!(reads.iter().all(|x| x.0 > 0.05 && x.0 < 0.07), "{reads:?}");
+    let total = reads[3].1 - 2.0;
+    assert!(
+        total >= rise && total < 2.0 * rise,
+        "rose {total} N before the blanking"
+    );
+}
