@@ -20,8 +20,8 @@ use common::{Cell, alive, signal, wait_for};
 use runtime::{Input, Node, Output, monotonic_ns};
 use serde_json::Value;
 use shm_types::{
-    ActuatorState, CommandCause, GripCommand, GripMode, Phase, PhaseEvent, SafetyState, SlipState,
-    Stamp, TactileSample, WorldTruth, service,
+    ActuatorState, ArmState, CommandCause, GripCommand, GripMode, Phase, PhaseEvent, SafetyState,
+    SlipState, Stamp, TactileSample, WorldTruth, service,
 };
 
 /// The cell's graph; the tests add world params and supervisor settings.
@@ -850,10 +850,32 @@ fn rogue() -> Row {
 /// A busy thread on every core while a jerk at the start of transport makes the object slip:
 /// the slip correction (tactile sample → applied grip, for grip commands caused by tactile
 /// slip) stays within 80 ms.
+///
+/// The jerk, 30 m/s² for 50 ms, is one that a correction inside the 80 ms budget saves at the
+/// grips this cell holds the egg with when the jerk comes (1.1–2.1 N in trials; a weaker grip
+/// slips at the lift and is raised before). In the world alone, a grip raised to 8 N 80 ms after
+/// the jerk began: at 1 N the egg slides 19 mm of the 26 mm its pads allow (24 mm with no
+/// raise), at 1.5 N 8 mm; at 0.8 N it is dropped without a raise and needs it within about
+/// 70 ms. The 40 m/s² jerk used before dropped the egg held at 1 N even with the raise at 80 ms,
+/// so a pass asked for more than the budget. A grip above about 2.5 N does not slip at all: such
+/// a run is a set-up without the slip this test is about and is started again, up to 3 times;
+/// so is a run that lost the egg at the lift, before the jerk.
 fn cpu_hog_slip() -> (Row, f64, usize, String) {
+    for attempt in 1..=3 {
+        if let Some(result) = hog_attempt(&format!("hog{attempt}")) {
+            return result;
+        }
+    }
+    panic!("3 attempts without a held egg that the jerk made slip");
+}
+
+/// One run of [`cpu_hog_slip`]; `None` when the jerk made no slip or the egg was lost before it.
+fn hog_attempt(name: &str) -> Option<(Row, f64, usize, String)> {
     let mut p = Pick::start(
-        "hog",
-        "disturbance = { jerk_mm_s2 = 40000.0, jerk_ms = 50.0, jerk_segment = 2 }",
+        name,
+        &format!(
+            "disturbance = {{ jerk_mm_s2 = {HOG_JERK_MM_S2}, jerk_ms = 50.0, jerk_segment = {JERK_SEGMENT} }}"
+        ),
         // The hog starves processes that run SCHED_OTHER; this test is about the slip path.
         "stall_ms = 3000\nhang_ms = 10000",
     );
@@ -861,7 +883,13 @@ fn cpu_hog_slip() -> (Row, f64, usize, String) {
     let actuator: Input<ActuatorState> =
         Input::new(&p.probe, service::ACTUATOR_STATE, None).unwrap();
     let slip_in: Input<SlipState> = Input::new(&p.probe, service::SLIP_STATE, None).unwrap();
+    let arm_in: Input<ArmState> = Input::new(&p.probe, service::ARM_STATE, None).unwrap();
+    // The arm's segment now, and when the object was dropped.
+    let mut segment = 0u32;
+    let mut dropped_in = None;
     let mut slip_flags = 0usize;
+    // The grip on the egg when the transport began, N.
+    let mut hold_n = None;
     let mut slip_max = 0f32;
     let mut max_speed = 0f32;
     let stop = Arc::new(AtomicBool::new(false));
@@ -900,7 +928,14 @@ fn cpu_hog_slip() -> (Row, f64, usize, String) {
             }
             slip_max = slip_max.max(s.setpoint_n);
         }
+        while let Ok(Some(a)) = arm_in.receive(now) {
+            segment = a.segment;
+        }
+        if p.dropped() {
+            dropped_in = dropped_in.or(Some(segment));
+        }
         if p.phases.last() == Some(&Phase::Transport) {
+            hold_n = hold_n.or(p.last_truth.map(|t| t.force_n[0]));
             max_speed = max_speed.max(p.last_truth.map_or(0.0, |t| t.slip_speed_mm_s));
         }
         while let Ok(Some(a)) = actuator.receive(now) {
@@ -917,9 +952,22 @@ fn cpu_hog_slip() -> (Row, f64, usize, String) {
     }
     let slip_mm = p.last_truth.map_or(0.0, |t| t.slip_mm);
     eprintln!(
-        "hog: {slip_flags} slip flags, setpoint up to {slip_max:.2} N, slip speed up to {max_speed:.0} mm/s, {slip_mm:.1} mm"
+        "hog: grip {hold_n:.2?} N at the transport, {slip_flags} slip flags, setpoint up to {slip_max:.2} N, slip speed up to {max_speed:.0} mm/s, {slip_mm:.1} mm"
     );
-    assert!(max_speed > 50.0, "the jerk made no slip");
+    if dropped_in.is_some_and(|s| s < JERK_SEGMENT) {
+        // As in `Pick::in_transport`: an object lost at the lift, before the disturbance this
+        // test is about, is a failed set-up.
+        eprintln!(
+            "hog: the egg was lost at the lift (grip {hold_n:.2?} N), before the jerk; again"
+        );
+        p.stop();
+        return None;
+    }
+    if max_speed <= 50.0 {
+        eprintln!("hog: the jerk made no slip (grip {hold_n:.2?} N); again");
+        p.stop();
+        return None;
+    }
     assert!(slip_flags > 0, "the regulator flagged no slip");
     // Every correction is timed here, and the supervisor's slip-response chain below times the
     // path over the whole run.
@@ -955,8 +1003,13 @@ fn cpu_hog_slip() -> (Row, f64, usize, String) {
         chain["max_us"].as_f64().unwrap_or(0.0) / 1e3,
         chain["misses"]
     );
-    (row, worst, latencies_ms.len(), chain)
+    Some((row, worst, latencies_ms.len(), chain))
 }
+
+/// The CPU-hog scenario's jerk, mm/s² for 50 ms (see [`cpu_hog_slip`]).
+const HOG_JERK_MM_S2: f64 = 30_000.0;
+/// The arm segment whose start carries the jerk: the transport's second, after the lift.
+const JERK_SEGMENT: u32 = 2;
 
 /// The scenarios each run the whole cell; on a 2-core machine two at once would starve each
 /// other and measure the load instead of the fault, so they take turns.
@@ -1084,8 +1137,9 @@ fn fault_table() {
             if r.crushed { "yes" } else { "no" },
         );
     }
+    let jerk = HOG_JERK_MM_S2 / 1000.0;
     md += &format!(
-        "\nSIGKILL world: the world process is the simulated robot and its physics, so killing it is losing the robot. There is no ground truth while it is dead, and the restarted world is a new simulation (the egg back at its start pose): the row's dropped and crushed are the truth up to the kill; the test also asserts that no other process died of the world's absence, that the new world crushes nothing, that grasp stays in SafeHold and that the hand is not opened.\n\nSIGKILL arm: while the arm process is dead nothing forwards the freeze to the arm, so the simulated arm runs on along its transport segment until the restarted arm takes orders again and grasp's SafeHold freezes it (a real arm controller stops on its own when its external control connection is lost); the hand holds throughout.\n\nSpike row: `DEFTGRIP_FAULT_SPIKE_MS=100` in the graph's environment arms the runtime's fault-injection hook and a SIGUSR1 to the slip process makes its next step busy-spin 100 ms (`runtime::cycle::arm_fault_injection`); the detection column is the time to the supervisor's `deadline` event for slip, which comes with the next 1 Hz health report. Why a hook in the runtime's loop: the spike then runs inside the real process's real step and is timed by its own loop statistics, health report and supervisor, which neither SIGSTOP (the process does not run at all) nor a mock (not the process under test) gives; it reaches every process of the graph without a per-process parameter, and it is off unless the environment arms it (without the variable SIGUSR1 does nothing). The test asserts that the slip states paused for about 100 ms ({spike_gap:.0} ms here) and flowed again, and that no stall, hang or safe state followed.\n\nCPU hog row: the detection column is the slowest of the {n} slip corrections under the hog (the test requires at least one: a flagged slip and a tactile-slip grip command applied; the jerk is 40 m/s² for 50 ms at the start of the transport's second segment) ({worst:.2} ms from the tactile sample's capture to the grip applied by the actuator, for grip commands with cause TactileSlip, from the stamps the test reads); the supervisor's `slip response` chain (tactile sample → actuator state, budget 80 ms) over the same run: {chain}.\n\nBad data: a second publisher on `tactile/sample` and on `slip/state` (data topics admit four publishers; the command services admit one, see the rogue row). The consumers' input checks refuse NaN, stale (1 s old) and repeated-sequence messages; the supervisor's own read counts them and the out-of-range forces (`bad_input`). A finite 5000 N setpoint on `slip/state` is not refused by grasp: it is clamped to the crush guard (6 N a finger), and the egg held.\n"
+        "\nSIGKILL world: the world process is the simulated robot and its physics, so killing it is losing the robot. There is no ground truth while it is dead, and the restarted world is a new simulation (the egg back at its start pose): the row's dropped and crushed are the truth up to the kill; the test also asserts that no other process died of the world's absence, that the new world crushes nothing, that grasp stays in SafeHold and that the hand is not opened.\n\nSIGKILL arm: while the arm process is dead nothing forwards the freeze to the arm, so the simulated arm runs on along its transport segment until the restarted arm takes orders again and grasp's SafeHold freezes it (a real arm controller stops on its own when its external control connection is lost); the hand holds throughout.\n\nSpike row: `DEFTGRIP_FAULT_SPIKE_MS=100` in the graph's environment arms the runtime's fault-injection hook and a SIGUSR1 to the slip process makes its next step busy-spin 100 ms (`runtime::cycle::arm_fault_injection`); the detection column is the time to the supervisor's `deadline` event for slip, which comes with the next 1 Hz health report. Why a hook in the runtime's loop: the spike then runs inside the real process's real step and is timed by its own loop statistics, health report and supervisor, which neither SIGSTOP (the process does not run at all) nor a mock (not the process under test) gives; it reaches every process of the graph without a per-process parameter, and it is off unless the environment arms it (without the variable SIGUSR1 does nothing). The test asserts that the slip states paused for about 100 ms ({spike_gap:.0} ms here) and flowed again, and that no stall, hang or safe state followed.\n\nCPU hog row: the detection column is the slowest of the {n} slip corrections under the hog (the test requires at least one: a flagged slip and a tactile-slip grip command applied; the jerk is {jerk} m/s² for 50 ms at the start of the transport's second segment) ({worst:.2} ms from the tactile sample's capture to the grip applied by the actuator, for grip commands with cause TactileSlip, from the stamps the test reads); the supervisor's `slip response` chain (tactile sample → actuator state, budget 80 ms) over the same run: {chain}.\n\nBad data: a second publisher on `tactile/sample` and on `slip/state` (data topics admit four publishers; the command services admit one, see the rogue row). The consumers' input checks refuse NaN, stale (1 s old) and repeated-sequence messages; the supervisor's own read counts them and the out-of-range forces (`bad_input`). A finite 5000 N setpoint on `slip/state` is not refused by grasp: it is clamped to the crush guard (6 N a finger), and the egg held.\n"
     );
     let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../docs/faults.md");
     std::fs::write(&path, md).unwrap();
