@@ -968,6 +968,11 @@ fn dump(dir: &Path, label: &str, rec: &Recording) {
         ph += &format!("{},{}\n", p.publish_ns, p.to);
     }
     let _ = std::fs::write(dir.join(format!("{tag}-phases.csv")), ph);
+    let mut d = String::from("capture_ns\n");
+    for t in &rec.detections {
+        d += &format!("{t}\n");
+    }
+    let _ = std::fs::write(dir.join(format!("{tag}-detections.csv")), d);
 }
 
 /// The graphs folder next to the perf crate (`perf/graphs`), found from the working directory

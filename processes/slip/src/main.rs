@@ -11,7 +11,7 @@ use runtime::liveness::Liveness;
 use runtime::process::ProcessCtx;
 use runtime::{Input, Output, RuntimeError, monotonic_ns};
 use shm_types::service::{self, Topic};
-use shm_types::{PhaseEvent, ProcessState, RejectReason, SlipState, TactileSample};
+use shm_types::{Phase, PhaseEvent, ProcessState, RejectReason, SlipState, TactileSample};
 use slip::{Regulator, SlipParams};
 
 /// Deadline when the graph gives none: two tactile periods at 100 Hz.
@@ -69,6 +69,8 @@ fn run(ctx: &ProcessCtx) -> Result<(), RuntimeError> {
         params.covariance.name(), params.crush_guard_n, params.probe_ms
     );
 
+    // What the regulator did over the present lift, logged when it ends.
+    let mut lift: Option<Lift> = None;
     run_triggered(
         samples.listener(),
         deadline,
@@ -78,7 +80,26 @@ fn run(ctx: &ProcessCtx) -> Result<(), RuntimeError> {
             let result = (|| -> Result<(), RuntimeError> {
                 // Phase transitions first, so a probe or lift applies to the sample that follows.
                 while let Some(event) = phases.receive(monotonic_ns())? {
+                    if let Some(l) = lift.take() {
+                        tracing::info!(
+                            process = %ctx.spec.name,
+                            "lift ended: {} samples read as slip, F_G {:.2} → {:.2} N",
+                            l.reads, l.from_n, l.to_n
+                        );
+                    }
                     regulator.on_phase(&event, event.stamp.origin_ns);
+                    if event.to == Phase::Transport.code() {
+                        lift = Some(Lift {
+                            reads: 0,
+                            from_n: event.grip_n,
+                            to_n: event.grip_n,
+                        });
+                        tracing::info!(
+                            process = %ctx.spec.name,
+                            "lift from F_des {:.2} N: d_max {:.3?} N, a rise of {:.3} N or more blanks",
+                            event.grip_n, regulator.d_max(), regulator.readable_rise_n()
+                        );
+                    }
                 }
                 while let Some(sample) = samples.receive(monotonic_ns())? {
                     if !regulator.accepts(&sample) {
@@ -86,6 +107,10 @@ fn run(ctx: &ProcessCtx) -> Result<(), RuntimeError> {
                         continue;
                     }
                     let state = regulator.step(&sample, sample.stamp.origin_ns);
+                    if let Some(l) = lift.as_mut() {
+                        l.reads += u32::from(state.flags & SlipState::SLIP != 0);
+                        l.to_n = state.setpoint_n;
+                    }
                     out.send(state)?;
                 }
                 let state = if tick.timed_out {
@@ -118,4 +143,14 @@ fn run(ctx: &ProcessCtx) -> Result<(), RuntimeError> {
         stats.loop_count, stats.deadline_misses
     );
     Ok(())
+}
+
+/// One lift of the regulator (Transport to the next phase), for the log.
+struct Lift {
+    /// Samples with β > 0.
+    reads: u32,
+    /// F_des at the lift, N.
+    from_n: f32,
+    /// F_G now, N.
+    to_n: f32,
 }
