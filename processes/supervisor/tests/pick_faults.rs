@@ -859,7 +859,8 @@ fn rogue() -> Row {
 /// 70 ms. The 40 m/s² jerk used before dropped the egg held at 1 N even with the raise at 80 ms,
 /// so a pass asked for more than the budget. A grip above about 2.5 N does not slip at all: such
 /// a run is a set-up without the slip this test is about and is started again, up to 3 times;
-/// so is a run that lost the egg at the lift, before the jerk.
+/// so is a run that lost the egg at the lift, before the jerk, or in which it slid more than
+/// 3 mm there (a grip of about 0.6 N, 1 run in 6: the jerk then meets it near the pads' edge).
 fn cpu_hog_slip() -> (Row, f64, usize, String) {
     for attempt in 1..=3 {
         if let Some(result) = hog_attempt(&format!("hog{attempt}")) {
@@ -887,6 +888,8 @@ fn hog_attempt(name: &str) -> Option<(Row, f64, usize, String)> {
     // The arm's segment now, and when the object was dropped.
     let mut segment = 0u32;
     let mut dropped_in = None;
+    // How far the egg had slid on the pads when the jerk's segment began, mm.
+    let mut slid_before_jerk = None;
     let mut slip_flags = 0usize;
     // The grip on the egg when the transport began, N.
     let mut hold_n = None;
@@ -931,6 +934,9 @@ fn hog_attempt(name: &str) -> Option<(Row, f64, usize, String)> {
         while let Ok(Some(a)) = arm_in.receive(now) {
             segment = a.segment;
         }
+        if segment >= JERK_SEGMENT && slid_before_jerk.is_none() {
+            slid_before_jerk = p.last_truth.map(|t| t.slip_mm);
+        }
         if p.dropped() {
             dropped_in = dropped_in.or(Some(segment));
         }
@@ -954,11 +960,14 @@ fn hog_attempt(name: &str) -> Option<(Row, f64, usize, String)> {
     eprintln!(
         "hog: grip {hold_n:.2?} N at the transport, {slip_flags} slip flags, setpoint up to {slip_max:.2} N, slip speed up to {max_speed:.0} mm/s, {slip_mm:.1} mm"
     );
-    if dropped_in.is_some_and(|s| s < JERK_SEGMENT) {
-        // As in `Pick::in_transport`: an object lost at the lift, before the disturbance this
-        // test is about, is a failed set-up.
+    if dropped_in.is_some_and(|s| s < JERK_SEGMENT)
+        || slid_before_jerk.is_some_and(|mm| mm > SLID_AT_THE_LIFT_MM)
+    {
+        // As in `Pick::in_transport`: an object lost at the lift, or one that slid there far
+        // enough that the jerk meets it near the pads' edge, is a failed set-up: this test is
+        // about the jerk's slip.
         eprintln!(
-            "hog: the egg was lost at the lift (grip {hold_n:.2?} N), before the jerk; again"
+            "hog: the egg slid {slid_before_jerk:.1?} mm at the lift (grip {hold_n:.2?} N), before the jerk; again"
         );
         p.stop();
         return None;
@@ -1010,6 +1019,9 @@ fn hog_attempt(name: &str) -> Option<(Row, f64, usize, String)> {
 const HOG_JERK_MM_S2: f64 = 30_000.0;
 /// The arm segment whose start carries the jerk: the transport's second, after the lift.
 const JERK_SEGMENT: u32 = 2;
+/// A slide at the lift beyond this, mm, leaves the jerk too little of the pads (26 mm in all):
+/// such a run starts again.
+const SLID_AT_THE_LIFT_MM: f32 = 3.0;
 
 /// The scenarios each run the whole cell; on a 2-core machine two at once would starve each
 /// other and measure the load instead of the fault, so they take turns.
