@@ -867,8 +867,9 @@ fn cell_targets(vision: &VisionBench, slip: &SlipBench) -> Vec<Target> {
                         limit: (!met).then(|| {
                             format!(
                                 "{} judged slips were never corrected ({} of them with the grip already at the \
-                                 guard): no raise of the grip answered them within 500 ms and before the next onset; \
-                                 {} were corrected after 80 ms (late detection, as above)",
+                                 guard): no raise of the grip answered them within 500 ms and before the next onset \
+                                 (slips not read as slip, or read with eq. (9)'s rise α β below the grasp's setpoint \
+                                 deadband); {} were corrected after 80 ms (late detection, as above)",
                                 r.uncorrected,
                                 r.at_guard,
                                 r.budget_misses - r.uncorrected
@@ -904,8 +905,8 @@ fn slip_limit(r: &cell::SlipRun) -> String {
          {} / p99 {} ms (tactile → slip → grasp → actuator over iceoryx2). The regulator first read slip (β > 0) \
          p50 {} / p99 {} ms after the onset; the 100 Hz sampling alone adds up to 10 ms and a read needs a full \
          buffer of m = 5 derivatives. Where the first read comes before the corrective command, it raised F_G by \
-         less than the grasp's setpoint deadband, so no command went out, and its 50 ms blanking plus 5 samples of \
-         refill delayed the next read. {} of {} judged slips began less than {} ms after an earlier read (p50 {} / \
+         less than the grasp's setpoint deadband, so no command went out until later reads added to it; a rise \
+         that could itself read as slip blanks the detector for 50 ms plus 5 samples of refill. {} of {} judged slips began less than {} ms after an earlier read (p50 {} / \
          p99 {} ms, against p50 {} / p99 {} ms for the others); the regulator raised the grip {} times with no \
          slip",
         r.corrected,
