@@ -100,6 +100,12 @@ fn report_of_a_one_pick_run_has_its_plots_and_numbers() {
                 "objects".into(),
                 toml::Value::Array(vec!["boiled_egg_a".into()]),
             );
+            // A jerk at the start of the transport's second segment makes the egg slip, so
+            // that the run has corrective grip commands to plot and count: without a
+            // disturbance a well-held egg may not slip at all.
+            let jerk: toml::Table =
+                toml::from_str("jerk_mm_s2 = 40000.0\njerk_ms = 50.0\njerk_segment = 2").unwrap();
+            params.insert("disturbance".into(), toml::Value::Table(jerk));
         }
         "grasp" => {
             params.insert("picks".into(), toml::Value::Integer(1));
