@@ -906,9 +906,9 @@ fn slip_limit(r: &cell::SlipRun) -> String {
          p50 {} / p99 {} ms after the onset; the 100 Hz sampling alone adds up to 10 ms and a read needs a full \
          buffer of m = 5 derivatives. Where the first read comes before the corrective command, it raised F_G by \
          less than the grasp's setpoint deadband, so no command went out until later reads added to it; a rise \
-         that could itself read as slip blanks the detector for 50 ms plus 5 samples of refill. {} of {} judged slips began less than {} ms after an earlier read (p50 {} / \
-         p99 {} ms, against p50 {} / p99 {} ms for the others); the regulator raised the grip {} times with no \
-         slip",
+         that could itself read as slip blanks the detector for 50 ms plus 5 samples of refill. {} of {} judged \
+         slips began less than {} ms after an earlier read (p50 {} / p99 {} ms, against p50 {} / p99 {} ms for \
+         the others); the regulator raised the grip {} times with no slip",
         r.corrected,
         ms(c.p50_ns),
         ms(c.p99_ns),

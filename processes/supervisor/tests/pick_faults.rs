@@ -870,7 +870,8 @@ fn cpu_hog_slip() -> (Row, f64, usize, String) {
     panic!("3 attempts without a held egg that the jerk made slip");
 }
 
-/// One run of [`cpu_hog_slip`]; `None` when the jerk made no slip or the egg was lost before it.
+/// One run of [`cpu_hog_slip`]; `None` for a failed set-up: the jerk made no slip, or the egg
+/// was lost or slid more than [`SLID_AT_THE_LIFT_MM`] at the lift before it.
 fn hog_attempt(name: &str) -> Option<(Row, f64, usize, String)> {
     let mut p = Pick::start(
         name,
@@ -960,20 +961,22 @@ fn hog_attempt(name: &str) -> Option<(Row, f64, usize, String)> {
     eprintln!(
         "hog: grip {hold_n:.2?} N at the transport, {slip_flags} slip flags, setpoint up to {slip_max:.2} N, slip speed up to {max_speed:.0} mm/s, {slip_mm:.1} mm"
     );
-    if dropped_in.is_some_and(|s| s < JERK_SEGMENT)
+    // As in `Pick::in_transport`: an object lost at the lift, or one that slid there far enough
+    // that the jerk meets it near the pads' edge, is a failed set-up, and so is a jerk that made
+    // no slip: this test is about the jerk's slip.
+    let failed_setup = if dropped_in.is_some_and(|s| s < JERK_SEGMENT)
         || slid_before_jerk.is_some_and(|mm| mm > SLID_AT_THE_LIFT_MM)
     {
-        // As in `Pick::in_transport`: an object lost at the lift, or one that slid there far
-        // enough that the jerk meets it near the pads' edge, is a failed set-up: this test is
-        // about the jerk's slip.
-        eprintln!(
-            "hog: the egg slid {slid_before_jerk:.1?} mm at the lift (grip {hold_n:.2?} N), before the jerk; again"
-        );
-        p.stop();
-        return None;
-    }
-    if max_speed <= 50.0 {
-        eprintln!("hog: the jerk made no slip (grip {hold_n:.2?} N); again");
+        Some(format!(
+            "the egg slid {slid_before_jerk:.1?} mm at the lift, before the jerk"
+        ))
+    } else if max_speed <= 50.0 {
+        Some("the jerk made no slip".to_string())
+    } else {
+        None
+    };
+    if let Some(why) = failed_setup {
+        eprintln!("hog: {why} (grip {hold_n:.2?} N); again");
         p.stop();
         return None;
     }
