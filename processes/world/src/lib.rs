@@ -46,6 +46,7 @@ pub mod baseline;
 pub mod config;
 pub mod hand;
 pub mod objects;
+pub mod params;
 pub mod render;
 pub mod rng;
 mod world;

@@ -7,71 +7,18 @@
 //! `world/arm_state` every step and `world/truth`, `world/scene`, `world/tactile` at
 //! `publish_hz` (≤ 1000). Stamps carry the simulated capture time mapped onto CLOCK_MONOTONIC.
 
-use std::path::PathBuf;
 use std::process::ExitCode;
 
 use bytemuck::Zeroable;
 use runtime::cycle::{Flow, loop_stats, run_periodic};
 use runtime::liveness::Liveness;
 use runtime::{Input, Output, Release, RuntimeError};
-use serde::Deserialize;
 use shm_types::{
     ActuatorState, ArmCommand, ArmState, GripCommand, Phase, PhaseEvent, ProcessState, SceneState,
     Stamp, TactileSample, WorldTruth, service,
 };
-use world::config::{
-    ArmConfig, CameraConfig, DisturbanceConfig, GraspError, NoiseConfig, PullPulses,
-};
-use world::{PullPulser, World, WorldConfig, objects};
-
-/// `[process.params]` of a world process.
-#[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct Params {
-    /// Object name in the library (one object for the whole run).
-    #[serde(default)]
-    object: Option<String>,
-    /// Objects presented one after the other: when the grasp phase machine ends a pick
-    /// (`grasp/phase` to Idle after Release or Failed), the cell is reset with the next one.
-    /// Needs `grasp/phase` as an input.
-    #[serde(default)]
-    objects: Vec<String>,
-    /// When the `objects` list runs out, present it again from the start (the benchmarks'
-    /// endless picks); each presentation gets its own seed. Default false: the last object
-    /// stays.
-    #[serde(default)]
-    repeat_objects: bool,
-    /// A user object library instead of the built-in one.
-    #[serde(default)]
-    objects_file: Option<PathBuf>,
-    /// Rate of truth, scene and tactile messages, hertz (≤ 1000).
-    #[serde(default = "default_publish_hz")]
-    publish_hz: f64,
-    #[serde(default)]
-    seed: Option<u64>,
-    #[serde(default)]
-    tactels: Option<usize>,
-    #[serde(default)]
-    wet: Option<bool>,
-    #[serde(default)]
-    camera: Option<CameraConfig>,
-    #[serde(default)]
-    arm: Option<ArmConfig>,
-    #[serde(default)]
-    disturbance: Option<DisturbanceConfig>,
-    #[serde(default)]
-    grasp_error: Option<GraspError>,
-    #[serde(default)]
-    noise: Option<NoiseConfig>,
-    /// Hold-and-disturb: pull the held object in periodic pulses (the slip-response benchmark,
-    /// [`PullPulses`], [`PullPulser`]).
-    #[serde(default)]
-    pull_pulses: Option<PullPulses>,
-}
-
-fn default_publish_hz() -> f64 {
-    1000.0
-}
+use world::params::WorldParams;
+use world::{PullPulser, World, WorldConfig};
 
 fn other(e: impl std::fmt::Display) -> RuntimeError {
     RuntimeError::Other(e.to_string())
@@ -79,7 +26,7 @@ fn other(e: impl std::fmt::Display) -> RuntimeError {
 
 fn main() -> ExitCode {
     runtime::process::main("world", |ctx| {
-        let p: Params = ctx.params()?;
+        let p: WorldParams = ctx.params()?;
         let Release::Periodic(period) = ctx.spec.release else {
             return Err(other(format!(
                 "process \"{}\" needs a period (the physics rate)",
@@ -87,48 +34,13 @@ fn main() -> ExitCode {
             )));
         };
         let physics_hz = (1.0 / period.as_secs_f64()).round() as u32;
-        let d = WorldConfig::default();
-        let cfg = WorldConfig {
-            seed: p.seed.unwrap_or(d.seed),
-            physics_hz,
-            tactels: p.tactels.unwrap_or(d.tactels),
-            wet: p.wet.unwrap_or(d.wet),
-            camera: p.camera.clone().unwrap_or(d.camera),
-            arm: p.arm.clone().unwrap_or(d.arm),
-            disturbance: p.disturbance.clone().unwrap_or(d.disturbance),
-            grasp_error: p.grasp_error.clone().unwrap_or(d.grasp_error),
-            noise: p.noise.clone().unwrap_or(d.noise),
-        };
-        if let Some(pp) = &p.pull_pulses {
-            pp.validate()
-                .map_err(|e| other(format!("{}.params.{e}", ctx.spec.name)))?;
-        }
-        cfg.validate().map_err(|e| {
-            other(format!(
-                "{}.params.{e} (period {period:?} sets physics_hz)",
-                ctx.spec.name
-            ))
-        })?;
-        let library = match &p.objects_file {
-            Some(path) => objects::load(path).map_err(RuntimeError::Config)?,
-            None => objects::builtin(),
-        };
-        let sequence: Vec<String> = match (&p.object, p.objects.is_empty()) {
-            (Some(o), true) => vec![o.clone()],
-            (None, false) => p.objects.clone(),
-            _ => {
-                return Err(other(format!(
-                    "{}.params: give either `object` (one name) or `objects` (a list of names)",
-                    ctx.spec.name
-                )));
-            }
-        };
-        let mut picks = Vec::with_capacity(sequence.len());
-        for name in &sequence {
-            let (id, spec) = objects::find(&library, name)
-                .map_err(|e| other(format!("{}.params.objects: {e}", ctx.spec.name)))?;
-            picks.push((id as u32, spec.clone()));
-        }
+        let cfg = p
+            .config(physics_hz)
+            .map_err(|e| other(format!("{}.{e}", ctx.spec.name)))?;
+        let library = p.library().map_err(RuntimeError::Config)?;
+        let picks = p
+            .sequence(&library)
+            .map_err(|e| other(format!("{}.{e}", ctx.spec.name)))?;
         let mut current = 0usize;
         let mut presented = 0u64;
         let mut world = World::with_id(&cfg, &picks[0].1, picks[0].0);
