@@ -481,27 +481,29 @@ impl Observer {
 
     /// The table, as markdown.
     pub fn markdown(&self, graph: &Graph) -> String {
-        let mut s = format!("# deftgrip run — graph \"{}\"\n\n", graph.name);
-        s += "Judged from the simulated cell's ground truth. Latency: capture stamp of the tactile sample (or frame) that caused a corrective grip command → the actuator applied it, from the stamps.\n\n";
-        s += "| object | success | damaged | peak force N | slips corrected | slip→applied p50 ms | p99 ms | budget misses |\n|---|---|---|---|---|---|---|---|\n";
-        for r in &self.rows {
-            s += &format!(
-                "| {} | {} | {} | {:.2} | {} | {:.1} | {:.1} | {} |\n",
-                r.object,
-                if r.success { "yes" } else { "no" },
-                if r.damaged { "yes" } else { "no" },
-                r.peak_force_n,
-                r.slips_corrected,
-                r.slip_to_applied_p50_ms,
-                r.slip_to_applied_p99_ms,
-                r.budget_misses
-            );
-        }
-        let ok = self.rows.iter().filter(|r| r.success && !r.damaged).count();
-        s += &format!(
-            "\n{ok} of {} picks succeeded without damage.\n",
-            self.rows.len()
-        );
-        s
+        markdown(&graph.name, &self.rows)
     }
+}
+
+/// The pick table of a run, as markdown: the same for the realtime and the virtual executor.
+pub fn markdown(graph_name: &str, rows: &[PickRow]) -> String {
+    let mut s = format!("# deftgrip run — graph \"{graph_name}\"\n\n");
+    s += "Judged from the simulated cell's ground truth. Latency: capture stamp of the tactile sample (or frame) that caused a corrective grip command → the actuator applied it, from the stamps.\n\n";
+    s += "| object | success | damaged | peak force N | slips corrected | slip→applied p50 ms | p99 ms | budget misses |\n|---|---|---|---|---|---|---|---|\n";
+    for r in rows {
+        s += &format!(
+            "| {} | {} | {} | {:.2} | {} | {:.1} | {:.1} | {} |\n",
+            r.object,
+            if r.success { "yes" } else { "no" },
+            if r.damaged { "yes" } else { "no" },
+            r.peak_force_n,
+            r.slips_corrected,
+            r.slip_to_applied_p50_ms,
+            r.slip_to_applied_p99_ms,
+            r.budget_misses
+        );
+    }
+    let ok = rows.iter().filter(|r| r.success && !r.damaged).count();
+    s += &format!("\n{ok} of {} picks succeeded without damage.\n", rows.len());
+    s
 }

@@ -28,174 +28,259 @@
 //! [`Cell::run_pick`] runs one pick-and-place and judges it from the world's ground truth
 //! ([`WorldTruth`]), never from what the controller believes.
 
-use anyhow::{Context, Result, anyhow};
+use anyhow::{Context, Result, anyhow, bail};
 use bytemuck::Zeroable;
+use runtime::graph::{Graph, ProcessSpec, Release};
 use shm_types::{
     ArmCommand, ArmState, CommandCause, FrameHeader, GripCommand, Phase, PhaseEvent, PixelFormat,
-    SlipState, Stamp, TactileSample, WorldTruth,
+    SlipState, Stamp, TactileSample, WorldTruth, service,
 };
 
+use actuator::ActuatorParams;
 use actuator::backend::sim::SimHand;
 use actuator::safety::{SafetyConfig, SafetyLayer};
+use camera::CameraParams;
 use grasp::{GraspMachine, GraspParams, Input, Outputs, Sensing};
 use slip::{Regulator, SlipParams};
+use tactile::TactileParams;
 use vision::approach::ApproachWatch;
 use vision::collision::CollisionParams;
-use vision::{HsvRange, Vision, VisionParams};
+use vision::{Vision, VisionParams};
+use world::params::WorldParams;
 use world::{ObjectSpec, World, WorldConfig};
 
+use crate::delays::{DelayModel, Sampler};
+
 const MS: u64 = 1_000_000;
-/// Period of the tactile sampler, the grasp tick, the actuator's servo cycle and the arm's
-/// state: 10 ms (100 Hz).
-const PERIOD_NS: u64 = 10 * MS;
 
-/// Virtual delays of the graph, nanoseconds.
+/// A pick that has not reached the end of its trajectory after this long fails, virtual ns: a
+/// limit of the harness that stops a pick that would never end, not part of the cell.
+pub const PICK_TIMEOUT_NS: u64 = 30_000 * MS;
+
+/// What an unmeasured hop takes when the graph has no delay model beside it, ns: one
+/// millisecond, about the median wake-up hop of the realtime graph on a 2-core machine.
+pub const UNMEASURED_HOP_NS: u64 = MS;
+
+/// The release periods of the graph's entries, nanoseconds.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct Latency {
-    /// One message hop between two processes (publish, wake-up, receive).
-    pub hop_ns: u64,
-    /// From a frame's capture to its indexes and events: the vision process's processing time.
-    /// `None` takes one frame period (rounded down to the millisecond tick, so vision keeps up
-    /// with the camera).
-    pub vision_ns: Option<u64>,
+pub struct Periods {
+    /// The world's physics step (its `period`): the cell's clock tick.
+    pub physics_ns: u64,
+    /// The tactile sampler's `period`.
+    pub tactile_ns: u64,
+    /// The grasp machine's `period` (its tick and command refresh).
+    pub grasp_ns: u64,
+    /// The actuator's servo cycle (`params.cycle_ms`).
+    pub actuator_ns: u64,
+    /// The arm's `period` (its state to the grasp machine).
+    pub arm_ns: u64,
+    /// The camera's `period`.
+    pub frame_ns: u64,
 }
 
-impl Default for Latency {
-    fn default() -> Self {
-        Latency {
-            hop_ns: MS,
-            vision_ns: None,
-        }
-    }
+/// The graph entries whose hops the cell draws delays for.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct Names {
+    /// The camera entry.
+    pub camera: String,
+    /// The tactile entry.
+    pub tactile: String,
+    /// The vision entry.
+    pub vision: String,
+    /// The slip entry.
+    pub slip: String,
+    /// The grasp entry.
+    pub grasp: String,
+    /// The actuator entry.
+    pub actuator: String,
+    /// The arm entry.
+    pub arm: String,
 }
 
-/// Everything one lock-stepped pick needs. [`CellConfig::new`] gives the calibrated defaults
-/// documented in `docs/results/paper-000.md`.
+/// Everything one virtual pick needs, read from a graph file by [`CellConfig::from_graph`]:
+/// every params struct is deserialised from the graph's `[process.params]` tables with the
+/// same types the realtime processes use, every period is the graph's. Only what a trial
+/// protocol varies is set afterwards (the object, the sensing channels, the seed; paper 002's
+/// grasp error and strategy).
 #[derive(Debug, Clone)]
 pub struct CellConfig {
     /// Which sensing channels the grasp uses.
     pub sensing: Sensing,
     /// The food.
     pub object: ObjectSpec,
-    /// The simulated cell: seed, placement jitter and noise (`noise`), camera resolution and
-    /// frame rate (`camera`).
+    /// The simulated cell (the world entry's params).
     pub world: WorldConfig,
-    /// Paper 000's vision; its size must match `world.camera`.
+    /// The camera entry's params (its size is the rendered frame's).
+    pub camera: CameraParams,
+    /// Paper 000's vision (the vision entry's params).
     pub vision: VisionParams,
-    /// Paper 001's regulator.
+    /// Paper 001's regulator (the slip entry's params).
     pub slip: SlipParams,
-    /// The phase machine.
+    /// The phase machine (the grasp entry's params; one pick).
     pub grasp: GraspParams,
-    /// The actuator's safety layer.
+    /// The actuator's safety layer (the actuator entry's `params.safety`).
     pub safety: SafetyConfig,
-    /// Delays of the graph.
-    pub latency: Latency,
-    /// A pick that has not reached the end of its trajectory after this long fails, virtual ns.
+    /// The entries' periods.
+    pub periods: Periods,
+    /// Entry names, for the delay model.
+    pub names: Names,
+    /// The hop delays measured on the realtime graph (`<graph>.delays.toml`); `None`: every
+    /// hop takes [`UNMEASURED_HOP_NS`] and vision one frame period.
+    pub delays: Option<DelayModel>,
+    /// The pick's time limit, virtual ns.
     pub timeout_ns: u64,
 }
 
-/// Camera width of the trials, pixels (a quarter of the 640×512 default image's area, so the
-/// whole Table I runs in about a minute on two cores).
-pub const TRIAL_WIDTH_PX: u32 = 320;
-/// Camera height of the trials, pixels.
-pub const TRIAL_HEIGHT_PX: u32 = 256;
-
-/// The HSV range that picks `object` out of the simulated camera image: its hue ± 7 (OpenCV's
-/// 0–179 scale), saturation from 70 % of its own, value from 35 % of its own. A user of a real
-/// cell tunes this per food with `deftgrip vision`, as the paper's thresholds were.
-pub fn object_hsv(object: &ObjectSpec) -> HsvRange {
-    let [h_deg, s, v] = object.colour_hsv;
-    let h = (h_deg / 2.0).round() as i32;
-    let lo_h = (h - 7).rem_euclid(180) as u8;
-    let hi_h = (h + 7).rem_euclid(180) as u8;
-    let lo_s = (0.7 * s * 255.0).round().clamp(0.0, 255.0) as u8;
-    let lo_v = (0.35 * v * 255.0).round().clamp(0.0, 255.0) as u8;
-    HsvRange {
-        lo: [lo_h, lo_s, lo_v],
-        hi: [hi_h, 255, 255],
+fn entry<'g>(graph: &'g Graph, kind: &str) -> Result<&'g ProcessSpec> {
+    let mut of_kind = graph.processes.iter().filter(|p| p.kind == kind);
+    match (of_kind.next(), of_kind.next()) {
+        (Some(p), None) => Ok(p),
+        (None, _) => bail!(
+            "{}: the virtual cell needs a \"{kind}\" process in the graph",
+            graph.path.display()
+        ),
+        (Some(_), Some(_)) => bail!(
+            "{}: the virtual cell runs one \"{kind}\" process; the graph has several",
+            graph.path.display()
+        ),
     }
 }
 
+fn period_ns(graph: &Graph, p: &ProcessSpec) -> Result<u64> {
+    match p.release {
+        Release::Periodic(d) if d.as_nanos() > 0 => Ok(d.as_nanos() as u64),
+        _ => bail!(
+            "{}: process \"{}\" needs a period for the virtual cell",
+            graph.path.display(),
+            p.name
+        ),
+    }
+}
+
+fn params<T: serde::de::DeserializeOwned>(graph: &Graph, p: &ProcessSpec) -> Result<T> {
+    graph.params(p).map_err(anyhow::Error::from)
+}
+
 impl CellConfig {
-    /// The calibrated cell for `object`, seeded with `seed`.
-    pub fn new(object: &ObjectSpec, sensing: Sensing, seed: u64) -> CellConfig {
-        let mut world = WorldConfig {
-            seed,
-            ..WorldConfig::default()
+    /// The virtual cell of `graph` for one pick of `object` with `sensing`, seeded with `seed`
+    /// (the world's seed: placement, friction and sensor noise; and the delays' stream).
+    pub fn from_graph(
+        graph: &Graph,
+        object: &ObjectSpec,
+        sensing: Sensing,
+        seed: u64,
+    ) -> Result<CellConfig> {
+        let at = |p: &ProcessSpec, e: &dyn std::fmt::Display| {
+            anyhow!("{}: process \"{}\": {e}", graph.path.display(), p.name)
         };
-        world.camera.width_px = TRIAL_WIDTH_PX;
-        world.camera.height_px = TRIAL_HEIGHT_PX;
-        world.camera.fps = 30.0;
-        world.noise.placement_mm = 3.0;
-        world.noise.friction_spread = 0.05;
-        // A lift as gentle as the paper's MG400 path: the default 3 m/s² start pulls the
-        // softest foods out of any grip they tolerate.
-        for w in &mut world.arm.waypoints {
-            w.speed_mm_s = 150.0;
-            w.accel_mm_s2 = 1000.0;
+        let w = entry(graph, "world")?;
+        let physics_ns = period_ns(graph, w)?;
+        let wp: WorldParams = params(graph, w)?;
+        let mut world = wp
+            .config((1e9 / physics_ns as f64).round() as u32)
+            .map_err(|e| at(w, &e))?;
+        world.seed = seed;
+
+        let c = entry(graph, "camera")?;
+        if c.backend != "sim" {
+            bail!(
+                "{}: process \"{}\": the virtual cell renders the world's scene; backend \"{}\" is not \"sim\"",
+                graph.path.display(),
+                c.name,
+                c.backend
+            );
         }
-        let vision = VisionParams {
-            width_px: TRIAL_WIDTH_PX,
-            height_px: TRIAL_HEIGHT_PX,
-            object_hsv: object_hsv(object),
-            min_region_px: 30,
-            contour_radius_px: 3,
-            contact_overlap_px: 12,
-            ifg1_threshold: 0.05,
-            ifg1_frames: 2,
-            ifg2_threshold: 0.3,
-            ifg3_threshold: 1.5,
-            ifg4_threshold: 0.08,
-            slip_threshold_px: 2.0,
-            rotation_threshold_px: 3.0,
-            max_tracked_points: 120,
-            lk_window_px: 15,
-            lk_levels: 2,
-            // Paper 000's trials have no grasp error; paper 002's Fig. 5 turns the watch on.
-            collision_every: 0,
-            ..VisionParams::default()
+        let camera: CameraParams = params(graph, c)?;
+        let frame_ns = period_ns(graph, c)?;
+
+        let v = entry(graph, "vision")?;
+        let vision: VisionParams = params(graph, v)?;
+        vision.validate().map_err(|e| at(v, &e))?;
+        if (camera.width_px, camera.height_px) != (vision.width_px, vision.height_px) {
+            bail!(
+                "{}: vision is configured for {}×{} px but the camera renders {}×{}",
+                graph.path.display(),
+                vision.width_px,
+                vision.height_px,
+                camera.width_px,
+                camera.height_px
+            );
+        }
+
+        let t = entry(graph, "tactile")?;
+        let tactile: TactileParams = params(graph, t)?;
+        tactile.validate(&t.backend).map_err(|e| at(t, &e))?;
+        let tactile_ns = period_ns(graph, t)?;
+        tactile::check_period(std::time::Duration::from_nanos(tactile_ns))
+            .map_err(|e| at(t, &e))?;
+        if tactile.n_tactels != world.tactels {
+            bail!(
+                "{}: process \"{}\" reads {} tactels but the world has {}",
+                graph.path.display(),
+                t.name,
+                tactile.n_tactels,
+                world.tactels
+            );
+        }
+
+        let s = entry(graph, "slip")?;
+        let slip: SlipParams = params(graph, s)?;
+        slip.validate().map_err(|e| at(s, &e))?;
+
+        let g = entry(graph, "grasp")?;
+        let mut grasp: GraspParams = params(graph, g)?;
+        grasp.sensing = sensing;
+        grasp.picks = 1;
+        grasp.validate().map_err(|e| at(g, &e))?;
+
+        let a = entry(graph, "actuator")?;
+        let act: ActuatorParams = params(graph, a)?;
+        act.safety.validate().map_err(|e| at(a, &e))?;
+
+        let arm = entry(graph, "arm")?;
+        let periods = Periods {
+            physics_ns,
+            tactile_ns,
+            grasp_ns: period_ns(graph, g)?,
+            actuator_ns: act.cycle_ms.max(1) * MS,
+            arm_ns: period_ns(graph, arm)?,
+            frame_ns,
         };
-        let geo = world::hand::FingerGeometry::default();
-        let grasp = GraspParams {
-            sensing,
-            picks: 1,
-            start_delay_ms: 200,
-            close_speed_rad_s: 0.3,
-            approach_force_limit_n: 1.2,
-            grasp_force_limit_n: 2.2,
-            tighten_step_n: 0.3,
-            hold_floor_n: 0.3,
-            crush_guard_n: 6.0,
-            ..GraspParams::default()
-        };
-        let slip = SlipParams {
-            n_tactels: world.tactels,
-            crush_guard_n: grasp.crush_guard_n,
-            probe_ms: grasp.probe_ms,
-            ..SlipParams::default()
-        };
-        let safety = SafetyConfig {
-            crush_guard_n: grasp.crush_guard_n,
-            hold_floor_n: grasp.hold_floor_n,
-            open_position_rad: geo.q_open as f32,
-            closed_position_rad: geo.q_closed as f32,
-            ..SafetyConfig::default()
-        };
-        CellConfig {
+        for (name, ns) in [
+            ("tactile", periods.tactile_ns),
+            ("grasp", periods.grasp_ns),
+            ("actuator cycle", periods.actuator_ns),
+            ("arm", periods.arm_ns),
+        ] {
+            if ns % physics_ns != 0 {
+                bail!(
+                    "{}: the {name} period ({ns} ns) is not a multiple of the world's ({physics_ns} ns)",
+                    graph.path.display()
+                );
+            }
+        }
+        Ok(CellConfig {
             sensing,
             object: object.clone(),
             world,
+            camera,
             vision,
             slip,
             grasp,
-            safety,
-            latency: Latency::default(),
-            timeout_ns: 30_000 * MS,
-        }
-    }
-
-    fn frame_period_ns(&self) -> u64 {
-        (1e9 / self.world.camera.fps.clamp(1.0, 200.0)).round() as u64
+            safety: act.safety,
+            periods,
+            names: Names {
+                camera: c.name.clone(),
+                tactile: t.name.clone(),
+                vision: v.name.clone(),
+                slip: s.name.clone(),
+                grasp: g.name.clone(),
+                actuator: a.name.clone(),
+                arm: arm.name.clone(),
+            },
+            delays: DelayModel::beside(graph)?,
+            timeout_ns: PICK_TIMEOUT_NS,
+        })
     }
 }
 
@@ -229,6 +314,11 @@ pub struct PickOutcome {
     pub reached_end: bool,
     /// Corrective movements after visual collisions during the approach (paper 002 §IV-B).
     pub corrections: u32,
+    /// Slip-caused grip commands (tactile or vision) the actuator applied.
+    pub corrections_applied: u32,
+    /// Their latency from the capture of the sample or frame that caused them to the
+    /// actuator's step that applied them, p50 and p99, virtual ns (0 when there were none).
+    pub slip_to_applied_ns: [u64; 2],
 }
 
 /// One camera frame as vision saw it, for calibration and plots.
@@ -254,16 +344,69 @@ pub struct FrameTrace {
     pub damage: f32,
 }
 
+/// A message between two entries of the graph, on its way.
 #[derive(Debug, Clone, Copy)]
 enum Msg {
     ToGrasp(Input),
     ToActuator(GripCommand),
     ToArm(ArmCommand),
-    Phase(PhaseEvent),
+    PhaseToSlip(PhaseEvent),
+    PhaseToVision(PhaseEvent),
     VisionTightened,
 }
 
-/// The lock-stepped cell.
+/// The lanes a message travels: one per (topic, receiving entry). A lane delivers in order, as
+/// an iceoryx2 subscriber does, so a drawn delay never lets a message overtake its
+/// predecessor.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Lane {
+    SlipToGrasp,
+    ArmToGrasp,
+    ActuatorToGrasp,
+    VisionToGrasp,
+    GripToActuator,
+    ArmCommandToArm,
+    PhaseToSlip,
+    PhaseToVision,
+    GripToVision,
+}
+
+const LANES: usize = 9;
+
+impl Msg {
+    fn lane(&self) -> Lane {
+        match self {
+            Msg::ToGrasp(Input::Slip(_)) => Lane::SlipToGrasp,
+            Msg::ToGrasp(Input::Arm(_)) => Lane::ArmToGrasp,
+            Msg::ToGrasp(Input::Actuator(_)) => Lane::ActuatorToGrasp,
+            Msg::ToGrasp(_) => Lane::VisionToGrasp,
+            Msg::ToActuator(_) => Lane::GripToActuator,
+            Msg::ToArm(_) => Lane::ArmCommandToArm,
+            Msg::PhaseToSlip(_) => Lane::PhaseToSlip,
+            Msg::PhaseToVision(_) => Lane::PhaseToVision,
+            Msg::VisionTightened => Lane::GripToVision,
+        }
+    }
+}
+
+impl Lane {
+    /// The topic and the receiving entry, whose measured hop the lane's delay is drawn from.
+    fn hop<'a>(&self, n: &'a Names) -> (&'static str, &'a str) {
+        match self {
+            Lane::SlipToGrasp => (service::SLIP_STATE.name, &n.grasp),
+            Lane::ArmToGrasp => (service::ARM_STATE.name, &n.grasp),
+            Lane::ActuatorToGrasp => (service::ACTUATOR_STATE.name, &n.grasp),
+            Lane::VisionToGrasp => (service::VISION_EVENT.name, &n.grasp),
+            Lane::GripToActuator => (service::GRIP_COMMAND.name, &n.actuator),
+            Lane::ArmCommandToArm => (service::ARM_COMMAND.name, &n.arm),
+            Lane::PhaseToSlip => (service::PHASE.name, &n.slip),
+            Lane::PhaseToVision => (service::PHASE.name, &n.vision),
+            Lane::GripToVision => (service::GRIP_COMMAND.name, &n.vision),
+        }
+    }
+}
+
+/// The virtual cell.
 pub struct Cell {
     cfg: CellConfig,
     world: World,
@@ -273,12 +416,15 @@ pub struct Cell {
     slip: Regulator,
     grasp: GraspMachine,
     safety: SafetyLayer,
+    delays: Sampler,
     frame: Vec<u8>,
     packed: Vec<u8>,
     header: FrameHeader,
     frame_due_ns: Option<u64>,
     vision_phase: Phase,
     queue: Vec<(u64, Msg)>,
+    /// Due time of the last message put on each lane.
+    lane_due_ns: [u64; LANES],
     last_grip: Option<GripCommand>,
     tactile_seq: u64,
     frame_seq: u64,
@@ -286,6 +432,9 @@ pub struct Cell {
     stop_index: Option<u32>,
     stop_grip_n: f32,
     held_seen: bool,
+    /// Capture → applied of every slip-caused command, virtual ns.
+    applied_ns: Vec<u64>,
+    applied_origin_ns: Option<u64>,
 }
 
 impl Cell {
@@ -297,15 +446,15 @@ impl Cell {
         cfg.grasp
             .validate()
             .map_err(|e| anyhow!("grasp params: {e}"))?;
+        let (w, h) = (cfg.camera.width_px, cfg.camera.height_px);
         let vision = if cfg.sensing.vision() {
-            let c = &cfg.world.camera;
-            if (c.width_px, c.height_px) != (cfg.vision.width_px, cfg.vision.height_px) {
+            if (w, h) != (cfg.vision.width_px, cfg.vision.height_px) {
                 return Err(anyhow!(
                     "vision is configured for {}×{} px but the camera renders {}×{}",
                     cfg.vision.width_px,
                     cfg.vision.height_px,
-                    c.width_px,
-                    c.height_px
+                    w,
+                    h
                 ));
             }
             Some(Vision::new(&cfg.vision).context("vision params")?)
@@ -323,7 +472,6 @@ impl Cell {
             ),
             _ => None,
         };
-        let (w, h) = (cfg.world.camera.width_px, cfg.world.camera.height_px);
         let stride = w * PixelFormat::Bgr8.bytes_per_pixel();
         let mut header = FrameHeader::zeroed();
         header.width_px = w;
@@ -337,12 +485,14 @@ impl Cell {
             slip: Regulator::new(&cfg.slip).context("slip params")?,
             grasp: GraspMachine::new(&cfg.grasp),
             safety: SafetyLayer::new(cfg.safety).context("safety config")?,
+            delays: Sampler::new(cfg.delays.clone(), cfg.world.seed, UNMEASURED_HOP_NS),
             frame: vec![0; stride as usize * h as usize],
             packed: Vec::new(),
             header,
             frame_due_ns: None,
             vision_phase: Phase::Idle,
             queue: Vec::with_capacity(64),
+            lane_due_ns: [0; LANES],
             last_grip: None,
             tactile_seq: 0,
             frame_seq: 0,
@@ -350,6 +500,8 @@ impl Cell {
             stop_index: None,
             stop_grip_n: 0.0,
             held_seen: false,
+            applied_ns: Vec::with_capacity(256),
+            applied_origin_ns: None,
             cfg: cfg.clone(),
         })
     }
@@ -366,19 +518,63 @@ impl Cell {
         self.trace.as_deref().unwrap_or(&[])
     }
 
+    /// How long vision takes from a frame's capture to its events: the camera's measured
+    /// capture → `camera/frame` hop (rendering) plus vision's measured `camera/frame → vision →
+    /// vision/event` hop (its indexes, and the collision watch on the frames it runs on; the
+    /// `vision/indexes` hop where no event was measured); one frame period (rounded down to the
+    /// clock tick, so vision keeps up with the camera) when the graph has no delay model.
+    fn vision_latency_ns(&mut self) -> u64 {
+        let n = self.cfg.names.clone();
+        let frame = service::CAMERA_FRAME.name;
+        let compute = self
+            .delays
+            .draw_exact(frame, &n.vision, service::VISION_EVENT.name)
+            .or_else(|| {
+                self.delays
+                    .draw_exact(frame, &n.vision, service::VISION_INDEXES.name)
+            });
+        match compute {
+            Some(c) => {
+                c + self
+                    .delays
+                    .draw_exact(crate::delays::CAPTURE, &n.camera, frame)
+                    .unwrap_or(0)
+            }
+            None => {
+                let tick = self.cfg.periods.physics_ns;
+                self.cfg.periods.frame_ns / tick * tick
+            }
+        }
+    }
+
+    /// What a message of `lane` waited before its sender published it, beyond the sender's
+    /// step: for a slip state, the sampler's capture → `tactile/sample` and the regulator's
+    /// `tactile/sample → slip → slip/state` hops, measured; 0 for every other lane.
+    fn upstream_ns(&mut self, lane: Lane) -> u64 {
+        if lane != Lane::SlipToGrasp {
+            return 0;
+        }
+        let n = self.cfg.names.clone();
+        let sample = service::TACTILE_SAMPLE.name;
+        self.delays
+            .draw_exact(crate::delays::CAPTURE, &n.tactile, sample)
+            .unwrap_or(0)
+            + self
+                .delays
+                .draw_exact(sample, &n.slip, service::SLIP_STATE.name)
+                .unwrap_or(0)
+    }
+
     /// Runs one pick-and-place until the end of the trajectory (the grasp machine enters
     /// `Place`), a failed grasp, or the timeout, and judges it from the ground truth.
     pub fn run_pick(&mut self) -> Result<PickOutcome> {
-        let frame_period = self.cfg.frame_period_ns();
-        let vision_latency = self.cfg.latency.vision_ns.unwrap_or(frame_period / MS * MS);
+        let p = self.cfg.periods;
         let mut next_frame_ns = 0u64;
         let mut reached_end = false;
         loop {
             let now = self.world.now_ns();
             self.deliver(now);
-            if now.is_multiple_of(PERIOD_NS) {
-                self.periodic(now);
-            }
+            self.periodic(now);
             if self.vision.is_some() {
                 if self.frame_due_ns.is_some_and(|due| due <= now) {
                     self.frame_due_ns = None;
@@ -386,11 +582,12 @@ impl Cell {
                 }
                 if now >= next_frame_ns && self.frame_due_ns.is_none() {
                     self.capture(now)?;
-                    self.frame_due_ns = Some(now + vision_latency);
-                    next_frame_ns += frame_period;
+                    let latency = self.vision_latency_ns();
+                    self.frame_due_ns = Some(now + latency);
+                    next_frame_ns += p.frame_ns;
                 } else if now >= next_frame_ns {
                     // Vision is still busy: the camera's frame is overwritten by the next one.
-                    next_frame_ns += frame_period;
+                    next_frame_ns += p.frame_ns;
                 }
             }
             match self.grasp.phase() {
@@ -404,7 +601,7 @@ impl Cell {
             if now >= self.cfg.timeout_ns {
                 break;
             }
-            self.world.advance(MS);
+            self.world.advance(p.physics_ns);
         }
         let t = self.world.truth();
         let flag = |bit| t.flags & bit != 0;
@@ -423,11 +620,31 @@ impl Cell {
             duration_s: self.world.now_ns() as f64 * 1e-9,
             reached_end,
             corrections: counts.corrections,
+            corrections_applied: self.applied_ns.len() as u32,
+            slip_to_applied_ns: {
+                let mut l = self.applied_ns.clone();
+                l.sort_unstable();
+                let q = |q: f64| {
+                    l.get(((l.len() as f64 * q).ceil() as usize).saturating_sub(1))
+                        .copied()
+                        .unwrap_or(0)
+                };
+                [q(0.5), q(0.99)]
+            },
         })
     }
 
+    /// Puts `msg` on its lane, due after the delay its hop takes (never before the lane's
+    /// previous message).
     fn send(&mut self, now: u64, msg: Msg) {
-        self.queue.push((now + self.cfg.latency.hop_ns, msg));
+        let lane = msg.lane();
+        let (topic, process) = lane.hop(&self.cfg.names);
+        let process = process.to_string();
+        let upstream = self.upstream_ns(lane);
+        let due = (now + upstream + self.delays.draw(topic, &process))
+            .max(self.lane_due_ns[lane as usize]);
+        self.lane_due_ns[lane as usize] = due;
+        self.queue.push((due, msg));
     }
 
     /// Delivers every message due by `now`, oldest first.
@@ -450,8 +667,8 @@ impl Cell {
                 Msg::ToArm(cmd) => {
                     self.world.apply_arm(&cmd);
                 }
-                Msg::Phase(event) => {
-                    self.slip.on_phase(&event, event.stamp.origin_ns);
+                Msg::PhaseToSlip(event) => self.slip.on_phase(&event, event.stamp.origin_ns),
+                Msg::PhaseToVision(event) => {
                     if let Ok(to) = Phase::try_from(event.to) {
                         self.vision_phase = to;
                     }
@@ -465,14 +682,17 @@ impl Cell {
         }
     }
 
-    /// What one grasp step wants published, sent one hop later.
+    /// What one grasp step wants published, each on its lanes.
     fn publish(&mut self, out: Outputs, now: u64) {
         if let Some(e) = out.phase {
             if e.from == Phase::Grasp.code() {
                 self.stop_index = Some(e.reason);
                 self.stop_grip_n = e.grip_n;
             }
-            self.send(now, Msg::Phase(e));
+            self.send(now, Msg::PhaseToSlip(e));
+            if self.vision.is_some() {
+                self.send(now, Msg::PhaseToVision(e));
+            }
         }
         if let Some(g) = out.grip {
             self.last_grip = Some(g);
@@ -486,34 +706,44 @@ impl Cell {
         }
     }
 
-    /// The 100 Hz work: tactile sample → slip, arm state, grasp tick and command refresh, the
-    /// actuator's servo cycle, and the ground truth watch.
+    /// The periodic releases due at `now`, each at its entry's period: the tactile sample →
+    /// slip, the arm's state, the grasp tick and command refresh, the actuator's servo cycle;
+    /// and the ground truth watch at every tick.
     fn periodic(&mut self, now: u64) {
-        let mut sample = TactileSample::zeroed();
-        self.tactile_seq += 1;
-        sample.stamp = Stamp {
-            seq: self.tactile_seq,
-            ..Stamp::captured_at(now)
-        };
-        let n = self.world.tactile(&mut sample.force_n);
-        sample.n_tactels = n as u32;
-        let state: SlipState = self.slip.step(&sample, now);
-        if self.cfg.sensing.tactile() {
-            self.send(now, Msg::ToGrasp(Input::Slip(state)));
+        let p = self.cfg.periods;
+        if now.is_multiple_of(p.tactile_ns) {
+            let mut sample = TactileSample::zeroed();
+            self.tactile_seq += 1;
+            sample.stamp = Stamp {
+                seq: self.tactile_seq,
+                ..Stamp::captured_at(now)
+            };
+            let n = self.world.tactile(&mut sample.force_n);
+            sample.n_tactels = n as u32;
+            let state: SlipState = self.slip.step(&sample, now);
+            if self.cfg.sensing.tactile() {
+                self.send(now, Msg::ToGrasp(Input::Slip(state)));
+            }
         }
-        let arm: ArmState = self.world.arm_state();
-        self.send(now, Msg::ToGrasp(Input::Arm(arm)));
-        let out = self.grasp.step(Input::Tick, now);
-        self.publish(out, now);
-        if let Some(g) = self.last_grip
-            && self
-                .queue
-                .iter()
-                .all(|(_, m)| !matches!(m, Msg::ToActuator(_)))
-        {
-            self.send(now, Msg::ToActuator(g));
+        if now.is_multiple_of(p.arm_ns) {
+            let arm: ArmState = self.world.arm_state();
+            self.send(now, Msg::ToGrasp(Input::Arm(arm)));
         }
-        self.actuator_cycle(None, now);
+        if now.is_multiple_of(p.grasp_ns) {
+            let out = self.grasp.step(Input::Tick, now);
+            self.publish(out, now);
+            if let Some(g) = self.last_grip
+                && self
+                    .queue
+                    .iter()
+                    .all(|(_, m)| !matches!(m, Msg::ToActuator(_)))
+            {
+                self.send(now, Msg::ToActuator(g));
+            }
+        }
+        if now.is_multiple_of(p.actuator_ns) {
+            self.actuator_cycle(None, now);
+        }
         if self.world.truth().flags & WorldTruth::HELD != 0 {
             self.held_seen = true;
         }
@@ -521,6 +751,15 @@ impl Cell {
 
     /// One step of the actuator: safety layer, drive into the world, state back to grasp.
     fn actuator_cycle(&mut self, command: Option<GripCommand>, now: u64) {
+        if let Some(c) = command
+            && (c.cause == CommandCause::TactileSlip.code()
+                || c.cause == CommandCause::VisionSlip.code())
+            && self.applied_origin_ns != Some(c.stamp.origin_ns)
+        {
+            // A refresh of the same command carries the same origin: counted once.
+            self.applied_origin_ns = Some(c.stamp.origin_ns);
+            self.applied_ns.push(now.saturating_sub(c.stamp.origin_ns));
+        }
         let reading = self.world.hand_state();
         let servo = SimHand::servo_state(&reading);
         let action = self.safety.step(command, &servo, now);
@@ -606,7 +845,7 @@ pub fn run_baseline(cfg: &CellConfig, force_n: f64) -> PickOutcome {
         if let Some(a) = arm_cmd {
             world.apply_arm(&a);
         }
-        world.advance(PERIOD_NS);
+        world.advance(cfg.periods.grasp_ns);
         if world.truth().flags & WorldTruth::HELD != 0 {
             held_seen = true;
         }
@@ -628,11 +867,13 @@ pub fn run_baseline(cfg: &CellConfig, force_n: f64) -> PickOutcome {
         duration_s: world.now_ns() as f64 * 1e-9,
         reached_end,
         corrections: 0,
+        corrections_applied: 0,
+        slip_to_applied_ns: [0, 0],
     }
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
     fn spec(name: &str) -> ObjectSpec {
@@ -640,8 +881,21 @@ mod tests {
         world::objects::find(&lib, name).unwrap().1.clone()
     }
 
+    /// The graph `deftgrip run` runs.
+    pub(crate) fn sim_cell() -> Graph {
+        Graph::load(std::path::Path::new(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/graphs/sim-cell.toml"
+        )))
+        .unwrap()
+    }
+
+    fn config(name: &str, sensing: Sensing, seed: u64) -> CellConfig {
+        CellConfig::from_graph(&sim_cell(), &spec(name), sensing, seed).unwrap()
+    }
+
     fn pick(name: &str, sensing: Sensing, seed: u64) -> PickOutcome {
-        let cfg = CellConfig::new(&spec(name), sensing, seed);
+        let cfg = config(name, sensing, seed);
         Cell::new(&cfg).unwrap().run_pick().unwrap()
     }
 
@@ -663,7 +917,7 @@ mod tests {
 
     #[test]
     fn the_chip_survives_the_controller_but_not_the_maximum_force() {
-        let cfg = CellConfig::new(&spec("potato_chip"), Sensing::Vision, 4);
+        let cfg = config("potato_chip", Sensing::Vision, 4);
         let controller = Cell::new(&cfg).unwrap().run_pick().unwrap();
         assert!(controller.success, "{controller:?}");
         assert!(!controller.crushed, "{controller:?}");
@@ -686,19 +940,93 @@ mod tests {
     }
 
     #[test]
-    fn object_hsv_wraps_around_red_and_scales_saturation() {
-        // Hue 0° → OpenCV 0 ± 7 wraps to [173, 7]; s 0.8 → lower S 0.7·0.8·255 = 142.8 → 143;
-        // v 0.85 → lower V 0.35·0.85·255 = 75.9 → 76.
-        let ball = spec("rigid_ball");
-        let r = object_hsv(&ball);
-        assert_eq!(r.lo, [173, 143, 76]);
-        assert_eq!(r.hi, [7, 255, 255]);
-        assert!(r.wraps());
+    fn every_params_struct_of_the_virtual_cell_is_the_graphs() {
+        let g = sim_cell();
+        let cfg = config("tofu_a", Sensing::Both, 5);
+        let of = |kind: &str| g.processes.iter().find(|p| p.kind == kind).unwrap();
+        assert_eq!(cfg.vision, g.params::<VisionParams>(of("vision")).unwrap());
+        assert_eq!(cfg.slip, g.params::<SlipParams>(of("slip")).unwrap());
+        assert_eq!(cfg.camera, g.params::<CameraParams>(of("camera")).unwrap());
+        let act: ActuatorParams = g.params(of("actuator")).unwrap();
+        assert_eq!(cfg.safety, act.safety);
+        // The trial protocol sets the sensing channels and runs one pick; nothing else.
+        let mut grasp: GraspParams = g.params(of("grasp")).unwrap();
+        grasp.sensing = Sensing::Both;
+        grasp.picks = 1;
+        assert_eq!(cfg.grasp, grasp);
+        // The world's params, at the rate of its period, with the trial's seed.
+        let wp: WorldParams = g.params(of("world")).unwrap();
+        let mut world = wp.config(1000).unwrap();
+        world.seed = 5;
+        assert_eq!(cfg.world, world);
+        let period = |kind: &str| match of(kind).release {
+            Release::Periodic(d) => d.as_nanos() as u64,
+            _ => panic!("{kind} is not periodic"),
+        };
+        assert_eq!(
+            cfg.periods,
+            Periods {
+                physics_ns: period("world"),
+                tactile_ns: period("tactile"),
+                grasp_ns: period("grasp"),
+                actuator_ns: act.cycle_ms * MS,
+                arm_ns: period("arm"),
+                frame_ns: period("camera"),
+            }
+        );
+        // And the delays are the model measured beside the graph.
+        assert_eq!(cfg.delays, DelayModel::beside(&g).unwrap());
+        assert!(
+            cfg.delays.is_some(),
+            "sim-cell.toml has no delay model beside it"
+        );
+    }
+
+    /// The cell's source holds no number that calibrates the cell: no fractional literal
+    /// (thresholds, forces, speeds) and no numeric constant besides unit conversions and
+    /// harness limits. Everything else comes from the graph file.
+    #[test]
+    fn the_virtual_cell_holds_no_calibration_constant() {
+        let src = include_str!("lockstep.rs");
+        let code = src.split("#[cfg(test)]").next().unwrap();
+        let allowed_consts = ["MS", "PICK_TIMEOUT_NS", "UNMEASURED_HOP_NS", "LANES"];
+        let mut found = Vec::new();
+        for (i, line) in code.lines().enumerate() {
+            let t = line.trim_start();
+            if t.starts_with("//") {
+                continue;
+            }
+            if let Some(rest) = t
+                .strip_prefix("const ")
+                .or_else(|| t.strip_prefix("pub const "))
+            {
+                let name = rest.split(':').next().unwrap_or("").trim();
+                if !allowed_consts.contains(&name) {
+                    found.push(format!("line {}: const {name}", i + 1));
+                }
+            }
+            let b = t.as_bytes();
+            for k in 1..b.len().saturating_sub(1) {
+                if b[k] == b'.' && b[k - 1].is_ascii_digit() && b[k + 1].is_ascii_digit() {
+                    let start = t[..k]
+                        .rfind(|c: char| !c.is_ascii_digit() && c != '_')
+                        .map_or(0, |j| j + 1);
+                    let end = t[k + 1..]
+                        .find(|c: char| !c.is_ascii_digit() && c != '_')
+                        .map_or(t.len(), |j| k + 1 + j);
+                    let lit = &t[start..end];
+                    if !["0.0", "1.0"].contains(&lit) {
+                        found.push(format!("line {}: {lit}", i + 1));
+                    }
+                }
+            }
+        }
+        assert!(found.is_empty(), "calibration in lockstep.rs: {found:?}");
     }
 
     #[test]
     fn a_camera_and_vision_of_different_sizes_are_refused() {
-        let mut cfg = CellConfig::new(&spec("tofu_a"), Sensing::Vision, 1);
+        let mut cfg = config("tofu_a", Sensing::Vision, 1);
         cfg.vision.width_px = 640;
         let e = Cell::new(&cfg)
             .err()
@@ -717,7 +1045,7 @@ mod tests {
             if !only.is_empty() && !only.split(',').any(|o| o == name) {
                 continue;
             }
-            let cfg = CellConfig::new(&spec(name), Sensing::Vision, 7);
+            let cfg = config(name, Sensing::Vision, 7);
             let mut cell = Cell::new(&cfg).unwrap();
             cell.record_trace();
             let o = cell.run_pick().unwrap();

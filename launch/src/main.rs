@@ -9,6 +9,7 @@ use clap::{Parser, Subcommand};
 use runtime::graph::Graph;
 use runtime::spawn::{Children, bin_dir};
 
+mod delays;
 mod echo;
 mod job;
 mod lockstep;
@@ -20,6 +21,7 @@ mod smoke_report;
 mod stamps;
 mod top;
 mod trials;
+mod virtual_run;
 
 /// deftgrip — a realtime grasp controller for fragile food.
 #[derive(Debug, Parser)]
@@ -42,6 +44,15 @@ enum Command {
         /// Folder for the run's summary and plots (default: runs/<date-time>-<graph name>).
         #[arg(long)]
         run_dir: Option<PathBuf>,
+        /// World seed (placement, friction and sensor noise; pick k uses seed + k). Default: the
+        /// graph's.
+        #[arg(long)]
+        seed: Option<u64>,
+        /// Run the graph on the virtual-clock executor: every process in this one, stepped on a
+        /// virtual clock with the graph's periods and its measured hop delays, faster than real
+        /// time and deterministic for the seed.
+        #[arg(long = "virtual")]
+        virtual_clock: bool,
     },
     /// Print the messages of one service of a running graph.
     Echo {
@@ -77,6 +88,9 @@ enum Command {
     /// Re-run the slip regulator and vision over a recording (MCAP files of the recorder) and
     /// compare the new outputs with the recorded ones.
     Replay(replay::ReplayArgs),
+    /// Fit a graph's hop-delay model (`<graph>.delays.toml`, used by the virtual-clock
+    /// executor) from the recording of a realtime run of it.
+    Delays(delays::DelaysArgs),
 }
 
 fn main() -> ExitCode {
@@ -87,7 +101,15 @@ fn main() -> ExitCode {
             graph,
             timeout_s,
             run_dir,
-        } => run(&graph, Duration::from_secs(timeout_s), run_dir),
+            seed,
+            virtual_clock,
+        } => {
+            if virtual_clock {
+                run_virtual(&graph, seed, run_dir)
+            } else {
+                run(&graph, Duration::from_secs(timeout_s), run_dir, seed)
+            }
+        }
         Command::Check { graphs } => check(&graphs),
         Command::Echo {
             service,
@@ -103,6 +125,7 @@ fn main() -> ExitCode {
         Command::Top(args) => top::command(&args).map(|()| ExitCode::SUCCESS),
         Command::Report(args) => report::command(&args).map(|()| ExitCode::SUCCESS),
         Command::Replay(args) => replay::command(&args),
+        Command::Delays(args) => delays::command(&args).map(|()| ExitCode::SUCCESS),
     };
     match result {
         Ok(code) => code,
@@ -116,22 +139,42 @@ fn main() -> ExitCode {
 fn check(paths: &[PathBuf]) -> Result<ExitCode> {
     let mut failed = false;
     for path in paths {
+        if path.to_string_lossy().ends_with(".delays.toml") {
+            match delays::DelayModel::load(path) {
+                Ok(m) => println!(
+                    "{}: ok — delay model of graph \"{}\", {} hops",
+                    path.display(),
+                    m.graph,
+                    m.hops.len()
+                ),
+                Err(e) => {
+                    failed = true;
+                    println!("{e:#}");
+                }
+            }
+            continue;
+        }
         let loaded = Graph::load(path)
             .map_err(anyhow::Error::from)
             .and_then(|g| {
                 for p in &g.processes {
                     params_check::check(&g, p)?;
                 }
-                Ok(g)
+                let model = delays::DelayModel::beside(&g)?;
+                Ok((g, model))
             });
         match loaded {
-            Ok(g) => println!(
-                "{}: ok — graph \"{}\", prefix \"{}\", {} processes, {} chains",
+            Ok((g, model)) => println!(
+                "{}: ok — graph \"{}\", prefix \"{}\", {} processes, {} chains{}",
                 path.display(),
                 g.name,
                 g.prefix,
                 g.processes.len(),
-                g.chains.len()
+                g.chains.len(),
+                model.map_or(String::new(), |m| format!(
+                    ", delay model of {} measured hops",
+                    m.hops.len()
+                ))
             ),
             Err(e) => {
                 failed = true;
@@ -146,7 +189,61 @@ fn check(paths: &[PathBuf]) -> Result<ExitCode> {
     })
 }
 
-fn run(path: &Path, timeout: Duration, run_dir: Option<PathBuf>) -> Result<ExitCode> {
+fn run_virtual(path: &Path, seed: Option<u64>, run_dir: Option<PathBuf>) -> Result<ExitCode> {
+    let graph = Graph::load(path)?;
+    let dir = run_dir.unwrap_or_else(|| default_run_dir(&graph));
+    for w in virtual_run::run(&graph, seed, &dir)? {
+        println!("  {}", w.display());
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// A copy of the graph file in `dir` whose world process has `seed` as its params' seed.
+fn seeded_graph(path: &Path, dir: &Path, seed: u64) -> Result<PathBuf> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let mut doc: toml::Table =
+        toml::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
+    let world = doc
+        .get_mut("process")
+        .and_then(|p| p.as_array_mut())
+        .and_then(|ps| {
+            ps.iter_mut()
+                .find(|p| p.get("kind").and_then(|k| k.as_str()) == Some("world"))
+        })
+        .with_context(|| format!("{}: --seed needs a world process", path.display()))?;
+    let table = world
+        .as_table_mut()
+        .context("a [[process]] entry is not a table")?;
+    let params = table
+        .entry("params")
+        .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+    params
+        .as_table_mut()
+        .context("[process.params] of the world is not a table")?
+        .insert("seed".into(), toml::Value::Integer(seed as i64));
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let out = dir.join("graph.toml");
+    std::fs::write(&out, toml::to_string(&doc)?)
+        .with_context(|| format!("writing {}", out.display()))?;
+    Ok(out)
+}
+
+fn run(
+    path: &Path,
+    timeout: Duration,
+    run_dir: Option<PathBuf>,
+    seed: Option<u64>,
+) -> Result<ExitCode> {
+    let (path, run_dir) = match seed {
+        Some(seed) => {
+            let graph = Graph::load(path)?;
+            let dir = run_dir.unwrap_or_else(|| default_run_dir(&graph));
+            (seeded_graph(path, &dir, seed)?, Some(dir))
+        }
+        None => (path.to_path_buf(), run_dir),
+    };
+    let path = path.as_path();
     let graph = Graph::load(path)?;
     let cleaned = runtime::node::cleanup_dead_nodes(&graph.prefix)
         .with_context(|| format!("cleaning stale shared memory of graph \"{}\"", graph.prefix))?;

@@ -1,5 +1,6 @@
-//! `deftgrip trials`: the papers' result tables reproduced on the simulated cell, lock-stepped
-//! in-process faster than real time.
+//! `deftgrip trials`: the papers' result tables reproduced on the simulated cell of a graph file
+//! (`--graph`, default `launch/graphs/sim-cell.toml`: the graph `deftgrip run` runs), stepped
+//! in-process on the virtual clock faster than real time ([`crate::lockstep`]).
 //!
 //! - [`paper000`]: Table I of paper 000 (12 foods × 10 trials, e_success and e_damage) beside
 //!   the paper's figures and the constant-force baselines.
@@ -15,6 +16,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::{Result, bail};
+use runtime::graph::Graph;
 
 /// `deftgrip trials --paper N [--objects FILE] [--trials N] [--out DIR]`.
 #[derive(Debug, clap::Args)]
@@ -34,17 +36,27 @@ pub struct TrialsArgs {
     /// Folder for the report (markdown and JSON).
     #[arg(long, default_value = "docs/results")]
     pub out: PathBuf,
+    /// The graph whose processes and params the virtual cell runs (its delay model, when it
+    /// has one, beside it as `<stem>.delays.toml`).
+    #[arg(long, default_value = "launch/graphs/sim-cell.toml")]
+    pub graph: PathBuf,
+    /// Paper 000: tune vision's object HSV range to each food's colour (as a user does per food
+    /// with `deftgrip vision`) instead of the graph's one range.
+    #[arg(long)]
+    pub object_hsv: bool,
 }
 
 /// Runs the trials of one paper and writes its report.
 pub fn command(args: &TrialsArgs) -> Result<ExitCode> {
+    let graph = Graph::load(&args.graph)?;
     match args.paper.trim_start_matches('0') {
         "" => {
             let opts = paper000::Paper000Options {
                 objects: args.objects.clone(),
                 trials: args.trials,
                 seed: args.seed,
-                ..paper000::Paper000Options::default()
+                object_hsv: args.object_hsv,
+                ..paper000::Paper000Options::new(graph)
             };
             let report = paper000::run(&opts)?;
             let paths = report.write(&args.out, paper000::PREAMBLE)?;
@@ -67,7 +79,7 @@ pub fn command(args: &TrialsArgs) -> Result<ExitCode> {
         "2" => {
             let report = paper002::run(&paper002::Paper002Options {
                 seed: args.seed,
-                ..paper002::Paper002Options::default()
+                ..paper002::Paper002Options::new(graph)
             })?;
             print!("{}", report.markdown());
             for p in report.write(std::path::Path::new("."))? {

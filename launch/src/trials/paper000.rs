@@ -18,7 +18,9 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, anyhow};
 use grasp::Sensing;
+use runtime::graph::Graph;
 use serde::Serialize;
+use vision::HsvRange;
 use world::ObjectSpec;
 use world::baseline::{LOW_FORCE_N, MAX_FORCE_N};
 
@@ -53,17 +55,42 @@ pub struct Paper000Options {
     pub sensing: Sensing,
     /// Worker threads (trials are independent; results do not depend on this).
     pub threads: usize,
+    /// The graph whose cell runs the trials.
+    pub graph: Graph,
+    /// Vision's object HSV range tuned to each food ([`object_hsv`]) instead of the
+    /// graph's one range.
+    pub object_hsv: bool,
 }
 
-impl Default for Paper000Options {
-    fn default() -> Self {
+impl Paper000Options {
+    /// The paper's protocol (10 trials per food, vision only) on `graph`'s cell.
+    pub fn new(graph: Graph) -> Self {
         Paper000Options {
             objects: None,
             trials: 10,
             seed: 1,
             sensing: Sensing::Vision,
             threads: std::thread::available_parallelism().map_or(2, |n| n.get()),
+            graph,
+            object_hsv: false,
         }
+    }
+}
+
+/// The HSV range that picks `object` out of the simulated camera image: its hue ± 7 (OpenCV's
+/// 0–179 scale), saturation from 70 % of its own, value from 35 % of its own, as a user tunes
+/// one range per food with `deftgrip vision`. Used only when asked to
+/// (`--object-hsv`); by default the trials use the graph's one range, as `deftgrip run` does.
+pub fn object_hsv(object: &ObjectSpec) -> HsvRange {
+    let [h_deg, s, v] = object.colour_hsv;
+    let h = (h_deg / 2.0).round() as i32;
+    let lo_h = (h - 7).rem_euclid(180) as u8;
+    let hi_h = (h + 7).rem_euclid(180) as u8;
+    let lo_s = (0.7 * s * 255.0).round().clamp(0.0, 255.0) as u8;
+    let lo_v = (0.35 * v * 255.0).round().clamp(0.0, 255.0) as u8;
+    HsvRange {
+        lo: [lo_h, lo_s, lo_v],
+        hi: [hi_h, 255, 255],
     }
 }
 
@@ -158,10 +185,16 @@ pub struct Report {
     pub sensing: String,
     /// Camera of the controller, e.g. `320×256 @ 30 fps`.
     pub camera: String,
-    /// Wall time of the run, seconds.
-    pub wall_s: f64,
     /// Library file, when not the built-in one.
     pub objects_file: Option<String>,
+    /// The graph file the cell was read from.
+    pub graph: String,
+    /// Where the hop delays came from.
+    pub delays: String,
+    /// Wall time of the run, seconds: the one figure that changes from run to run, so it is
+    /// kept out of the JSON and at the end of the markdown.
+    #[serde(skip)]
+    pub wall_s: f64,
 }
 
 /// The seed of trial `k` of object `i`.
@@ -214,7 +247,7 @@ pub fn run(opts: &Paper000Options) -> Result<Report> {
                 loop {
                     let j = next.fetch_add(1, Ordering::Relaxed);
                     let Some(&(i, k)) = jobs.get(j) else { break };
-                    let r = one_trial(&objects[i], opts.sensing, trial_seed(opts.seed, i, k))
+                    let r = one_trial(opts, &objects[i], trial_seed(opts.seed, i, k))
                         .with_context(|| format!("{} trial {}", objects[i].display_name(), k + 1));
                     results.lock().unwrap_or_else(|e| e.into_inner())[j] = Some(r);
                 }
@@ -233,8 +266,8 @@ pub fn run(opts: &Paper000Options) -> Result<Report> {
         }
         rows.push(row(o, &trials, opts.objects.is_none()));
     }
-    let probe = CellConfig::new(&objects[0], opts.sensing, 0);
-    let c = &probe.world.camera;
+    let probe = CellConfig::from_graph(&opts.graph, &objects[0], opts.sensing, 0)?;
+    let c = &probe.camera;
     Ok(Report {
         rows,
         trials: opts.trials,
@@ -243,11 +276,26 @@ pub fn run(opts: &Paper000Options) -> Result<Report> {
         camera: format!("{}×{} @ {} fps", c.width_px, c.height_px, c.fps),
         wall_s: started.elapsed().as_secs_f64(),
         objects_file: opts.objects.as_ref().map(|p| p.display().to_string()),
+        graph: opts.graph.path.display().to_string(),
+        delays: match &probe.delays {
+            Some(m) => format!(
+                "drawn from `{}` ({} measured hops)",
+                crate::delays::DelayModel::path_for(&opts.graph).display(),
+                m.hops.len()
+            ),
+            None => format!(
+                "not measured ({} ms a hop, one frame for vision)",
+                lockstep::UNMEASURED_HOP_NS as f64 * 1e-6
+            ),
+        },
     })
 }
 
-fn one_trial(object: &ObjectSpec, sensing: Sensing, seed: u64) -> Result<Trial> {
-    let cfg = CellConfig::new(object, sensing, seed);
+fn one_trial(opts: &Paper000Options, object: &ObjectSpec, seed: u64) -> Result<Trial> {
+    let mut cfg = CellConfig::from_graph(&opts.graph, object, opts.sensing, seed)?;
+    if opts.object_hsv {
+        cfg.vision.object_hsv = object_hsv(object);
+    }
     let controller = Cell::new(&cfg)?.run_pick()?;
     Ok(Trial {
         controller,
@@ -386,10 +434,10 @@ impl Report {
         let _ = writeln!(s, "{preamble}");
         let _ = writeln!(
             s,
-            "\n## Table I\n\n{} trials per object, seed {}, controller sensing `{}`, camera {}; \
-             e_success (%) / e_damage (count). Regenerated by \
-             `cargo run --release -p deftgrip -- trials --paper 000` in {:.0} s.\n",
-            self.trials, self.seed, self.sensing, self.camera, self.wall_s
+            "\n## Table I\n\n{} trials per object, seed {}, controller sensing `{}`, camera {}, the cell of \
+             `{}`, hop delays {}; e_success (%) / e_damage (count). Regenerated by \
+             `deftgrip trials --paper 000 --graph {}`.\n",
+            self.trials, self.seed, self.sensing, self.camera, self.graph, self.delays, self.graph
         );
         if let Some(f) = &self.objects_file {
             let _ = writeln!(s, "Objects from `{f}`.\n");
@@ -425,6 +473,11 @@ impl Report {
         for r in &self.rows {
             let _ = writeln!(s, "- **{}** — {}", r.label, r.note);
         }
+        let _ = writeln!(
+            s,
+            "\n## Wall-clock time\n\nThe only figure of this report that varies from run to run: {:.0} s.",
+            self.wall_s
+        );
         s
     }
 
@@ -496,3 +549,22 @@ against the world's renderer by tracing the indexes frame by frame
 | `tighten_step_n`, `hold_floor_n`, `crush_guard_n` | 0.3, 0.3, 6 N | grasp defaults (a larger step, 0.45 N, held both tofus but damaged 17 of 20); the safety layer uses the same guard and floor, and the world's finger range −0.3–1.3 rad. |
 | transport | 150 mm/s, 1 m/s² (world default 250 mm/s, 3 m/s²) | the default 3 m/s² start alone asks 1.7 N per finger of the tofu, closer to its 2.25 N damage grip than any closing can stop; the paper's MG400 path is a gentle pick-and-place. The baselines run the same path. |
 "#;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn object_hsv_wraps_around_red_and_scales_saturation() {
+        // Hue 0° → OpenCV 0 ± 7 wraps to [173, 7]; s 0.8 → lower S 0.7·0.8·255 = 142.8 → 143;
+        // v 0.85 → lower V 0.35·0.85·255 = 75.9 → 76.
+        let ball = world::objects::find(&world::objects::builtin(), "rigid_ball")
+            .unwrap()
+            .1
+            .clone();
+        let r = object_hsv(&ball);
+        assert_eq!(r.lo, [173, 143, 76]);
+        assert_eq!(r.hi, [7, 255, 255]);
+        assert!(r.wraps());
+    }
+}

@@ -19,6 +19,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result, anyhow};
 use bytemuck::Zeroable;
 use grasp::CorrectionStrategy;
+use runtime::graph::Graph;
 use serde::Serialize;
 use shm_types::{ArmCommand, ArmCommandKind, FrameHeader, Phase, PixelFormat, SceneState, Stamp};
 use vision::collision::{CollisionDetector, CollisionParams, HandView};
@@ -47,14 +48,18 @@ pub struct Paper002Options {
     pub reps: usize,
     /// Object of the trials.
     pub object: String,
+    /// The graph whose cell (world, vision, grasp, slip, actuator params) the trials start from.
+    pub graph: Graph,
 }
 
-impl Default for Paper002Options {
-    fn default() -> Self {
+impl Paper002Options {
+    /// The paper's protocol (25 repetitions per condition) on `graph`'s cell.
+    pub fn new(graph: Graph) -> Self {
         Paper002Options {
             seed: 1,
             reps: 25,
             object: "boiled_egg_a".into(),
+            graph,
         }
     }
 }
@@ -111,8 +116,13 @@ struct Rig {
     timing: (f64, f64, usize),
 }
 
-fn world_config(object: &ObjectSpec, seed: u64, moving: bool) -> (WorldConfig, VisionParams) {
-    let cell = CellConfig::new(object, grasp::Sensing::Vision, seed);
+fn world_config(
+    graph: &Graph,
+    object: &ObjectSpec,
+    seed: u64,
+    moving: bool,
+) -> Result<(WorldConfig, VisionParams)> {
+    let cell = CellConfig::from_graph(graph, object, grasp::Sensing::Vision, seed)?;
     let mut w = cell.world;
     w.camera.width_px = W;
     w.camera.height_px = H;
@@ -123,7 +133,7 @@ fn world_config(object: &ObjectSpec, seed: u64, moving: bool) -> (WorldConfig, V
         min_region_px: 120,
         ..cell.vision
     };
-    (w, v)
+    Ok((w, v))
 }
 
 fn arm_cmd(kind: ArmCommandKind) -> ArmCommand {
@@ -133,8 +143,8 @@ fn arm_cmd(kind: ArmCommandKind) -> ArmCommand {
 }
 
 impl Rig {
-    fn new(object: &ObjectSpec, seed: u64, moving: bool, dx_mm: f64) -> Result<Rig> {
-        let (mut wc, vp) = world_config(object, seed, moving);
+    fn new(graph: &Graph, object: &ObjectSpec, seed: u64, moving: bool, dx_mm: f64) -> Result<Rig> {
+        let (mut wc, vp) = world_config(graph, object, seed, moving)?;
         wc.grasp_error.dx_mm = dx_mm;
         let world = World::new(&wc, object);
         let vision = Vision::new(&vp).map_err(|e| anyhow!("{e}"))?;
@@ -256,6 +266,7 @@ fn pushed(scene: &SceneState, d_mm: f64, angle_deg: f64, sign: f64) -> SceneStat
 }
 
 fn push_trial(
+    graph: &Graph,
     object: &ObjectSpec,
     seed: u64,
     moving: bool,
@@ -263,7 +274,7 @@ fn push_trial(
     angle_deg: f64,
     timing: &mut (f64, f64, usize),
 ) -> Result<bool> {
-    let mut rig = Rig::new(object, seed, moving, 0.0)?;
+    let mut rig = Rig::new(graph, object, seed, moving, 0.0)?;
     rig.approach_to(6.0);
     let a = rig.world.scene();
     rig.check(&a)?;
@@ -280,13 +291,14 @@ fn push_trial(
 /// A whole approach checked on every 2nd frame; with `dx_mm` ≠ 0 a fingertip lands on the
 /// object and pushes it. Returns (checks, detections, push at the first detection).
 fn approach_trial(
+    graph: &Graph,
     object: &ObjectSpec,
     seed: u64,
     moving: bool,
     dx_mm: f64,
     timing: &mut (f64, f64, usize),
 ) -> Result<(usize, usize, Option<f64>)> {
-    let mut rig = Rig::new(object, seed, moving, dx_mm)?;
+    let mut rig = Rig::new(graph, object, seed, moving, dx_mm)?;
     rig.world.apply_arm(&arm_cmd(ArmCommandKind::Run));
     let (mut checks, mut hits, mut push) = (0, 0, None);
     for k in 0..200u32 {
@@ -371,19 +383,20 @@ fn strategy_name(s: CorrectionStrategy) -> &'static str {
 /// The lock-step cell of one Fig. 5 grasp: the calibrated cell (vision at 320×256) with the
 /// collision watch on every 2nd frame, the grasp machine reacting with `strategy`, and a grasp error of `dx_mm`.
 fn fig5_cell(
+    graph: &Graph,
     object: &ObjectSpec,
     strategy: CorrectionStrategy,
     seed: u64,
     dx_mm: f64,
-) -> CellConfig {
-    let mut cfg = CellConfig::new(object, grasp::Sensing::Both, seed);
+) -> Result<CellConfig> {
+    let mut cfg = CellConfig::from_graph(graph, object, grasp::Sensing::Both, seed)?;
     cfg.world.grasp_error.dx_mm = dx_mm;
     cfg.vision.collision_every = 2;
     cfg.grasp.correction = strategy;
     cfg.grasp.max_corrections = FIG5_MAX_CORRECTIONS;
     cfg.grasp.correction_seed = seed;
     cfg.timeout_ns = 60_000 * MS;
-    cfg
+    Ok(cfg)
 }
 
 /// Fig. 5's five poses per object: (orientation error about y, degrees; position error
@@ -401,7 +414,7 @@ pub const FIG5_POSES: [(f64, f64); 5] = [
 /// Fig. 5: for each strategy, 5 objects × [`FIG5_POSES`]; a grasp that succeeds without any
 /// correction is skipped and the pose tried again with other placement noise (up to 4 times),
 /// as the paper ignored immediately successful attempts.
-pub fn fig5(seed: u64) -> Result<Vec<Fig5Row>> {
+pub fn fig5(graph: &Graph, seed: u64) -> Result<Vec<Fig5Row>> {
     let lib = world::objects::builtin();
     let mut rows = Vec::new();
     for strategy in [
@@ -418,7 +431,7 @@ pub fn fig5(seed: u64) -> Result<Vec<Fig5Row>> {
                 let mut done = None;
                 for attempt in 0..4u64 {
                     let s = seed + 100_000 * o as u64 + 1000 * k as u64 + attempt;
-                    let mut cfg = fig5_cell(object, strategy, s, dx_mm);
+                    let mut cfg = fig5_cell(graph, object, strategy, s, dx_mm)?;
                     cfg.world.grasp_error.tilt_deg = tilt_deg;
                     let out = Cell::new(&cfg)?.run_pick()?;
                     if out.corrections == 0 && out.success {
@@ -507,7 +520,15 @@ pub fn run(opts: &Paper002Options) -> Result<Report> {
             let mut hit = 0;
             for r in 0..opts.reps {
                 let seed = opts.seed + 1000 * d as u64 + r as u64;
-                hit += usize::from(push_trial(&object, seed, moving, d, 0.0, &mut timing)?);
+                hit += usize::from(push_trial(
+                    &opts.graph,
+                    &object,
+                    seed,
+                    moving,
+                    d,
+                    0.0,
+                    &mut timing,
+                )?);
             }
             rows.push(Row {
                 table: "I".into(),
@@ -524,7 +545,15 @@ pub fn run(opts: &Paper002Options) -> Result<Report> {
             let mut hit = 0;
             for r in 0..opts.reps {
                 let seed = opts.seed + 7000 + 100 * angle as u64 + r as u64;
-                hit += usize::from(push_trial(&object, seed, moving, 5.0, angle, &mut timing)?);
+                hit += usize::from(push_trial(
+                    &opts.graph,
+                    &object,
+                    seed,
+                    moving,
+                    5.0,
+                    angle,
+                    &mut timing,
+                )?);
             }
             rows.push(Row {
                 table: "II".into(),
@@ -540,6 +569,7 @@ pub fn run(opts: &Paper002Options) -> Result<Report> {
         let (mut checks, mut hits, mut approaches_hit) = (0, 0, 0);
         for r in 0..opts.reps {
             let (c, h, _) = approach_trial(
+                &opts.graph,
                 &object,
                 opts.seed + 9000 + r as u64,
                 moving,
@@ -563,6 +593,7 @@ pub fn run(opts: &Paper002Options) -> Result<Report> {
         let (mut found, mut pushes) = (0, Vec::new());
         for r in 0..opts.reps {
             let (_, h, p) = approach_trial(
+                &opts.graph,
                 &object,
                 opts.seed + 11000 + r as u64,
                 moving,
@@ -597,7 +628,7 @@ pub fn run(opts: &Paper002Options) -> Result<Report> {
         cluster_ms: timing.1 / n,
         fps: 1e3 / check_ms.max(1e-9),
         checks_timed: timing.2,
-        fig5: fig5(opts.seed)?,
+        fig5: fig5(&opts.graph, opts.seed)?,
     })
 }
 

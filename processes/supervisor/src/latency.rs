@@ -61,6 +61,19 @@ impl Latency {
         self.hist.len()
     }
 
+    /// The latency at quantile `q` (0 to 1), nanoseconds; 0 when nothing was recorded.
+    pub fn value_at_quantile(&self, q: f64) -> u64 {
+        if self.hist.is_empty() {
+            0
+        } else if q >= 1.0 {
+            self.hist.max()
+        } else if q <= 0.0 {
+            self.hist.min()
+        } else {
+            self.hist.value_at_quantile(q)
+        }
+    }
+
     /// Samples over budget.
     pub fn misses(&self) -> u64 {
         self.misses
