@@ -7,7 +7,7 @@ use anyhow::{Result, bail};
 use runtime::graph::Graph;
 use runtime::{Input, Node, monotonic_ns};
 use shm_types::Message;
-use shm_types::service::{Payload, Topic};
+use shm_types::service::{self, Payload, Topic};
 
 fn echo_topic<T: Message + iceoryx2::prelude::ZeroCopySend>(
     node: &Node,
@@ -47,34 +47,12 @@ pub fn run(graph: &Graph, name: &str, count: u64, timeout: Duration) -> Result<(
         );
     };
     let node = Node::open(&graph.prefix, "deftgrip-echo", 999)?;
-    use shm_types::*;
     let printed = match topic.payload {
         Payload::Frame => bail!("{name} carries frames; echo prints fixed-size messages only"),
-        Payload::Message(t) => match t {
-            "deftgrip.TactileSample.v1" => {
-                echo_topic::<TactileSample>(&node, topic, count, timeout)?
-            }
-            "deftgrip.VisionIndexes.v1" => {
-                echo_topic::<VisionIndexes>(&node, topic, count, timeout)?
-            }
-            "deftgrip.VisionEvent.v1" => echo_topic::<VisionEvent>(&node, topic, count, timeout)?,
-            "deftgrip.SlipState.v1" => echo_topic::<SlipState>(&node, topic, count, timeout)?,
-            "deftgrip.GripCommand.v1" => echo_topic::<GripCommand>(&node, topic, count, timeout)?,
-            "deftgrip.ActuatorState.v1" => {
-                echo_topic::<ActuatorState>(&node, topic, count, timeout)?
-            }
-            "deftgrip.ArmCommand.v1" => echo_topic::<ArmCommand>(&node, topic, count, timeout)?,
-            "deftgrip.ArmState.v1" => echo_topic::<ArmState>(&node, topic, count, timeout)?,
-            "deftgrip.PhaseEvent.v1" => echo_topic::<PhaseEvent>(&node, topic, count, timeout)?,
-            "deftgrip.Heartbeat.v1" => echo_topic::<Heartbeat>(&node, topic, count, timeout)?,
-            "deftgrip.Health.v1" => echo_topic::<Health>(&node, topic, count, timeout)?,
-            "deftgrip.BudgetViolation.v1" => {
-                echo_topic::<BudgetViolation>(&node, topic, count, timeout)?
-            }
-            "deftgrip.WorldTruth.v1" => echo_topic::<WorldTruth>(&node, topic, count, timeout)?,
-            "deftgrip.SceneState.v1" => echo_topic::<SceneState>(&node, topic, count, timeout)?,
-            other => bail!("{name} carries {other}, which echo does not know yet"),
-        },
+        Payload::Message(t) => {
+            shm_types::with_message_type!(t, T => echo_topic::<T>(&node, topic, count, timeout)?,
+            else bail!("{name} carries {t}, which echo does not know yet"))
+        }
     };
     if printed == 0 {
         bail!(

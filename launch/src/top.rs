@@ -205,7 +205,7 @@ impl Model {
             stall_ns: plan.settings.stall_ms * 1_000_000,
             processes,
             topics: plan.topics.iter().map(|&t| (t, Rate::default())).collect(),
-            latencies: Latencies::new(&plan),
+            latencies: Latencies::new(&plan, stamps::RING),
             phase: None,
             applied_n: None,
             slip: None,

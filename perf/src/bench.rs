@@ -25,7 +25,7 @@ use crate::protocol::Command;
 use crate::report::{
     FrameBench, FrameSize, MemoryBench, MessageBench, Report, ResidentAt, Series, Target,
 };
-use crate::stats::{Latency, us};
+use runtime::stats::{Latency, us};
 
 /// How much to measure.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -21,7 +21,7 @@ use shm_types::{
 };
 
 use crate::memory::{Resident, ServiceShm, remove_leftovers, shared_memory};
-use crate::stats::{Latency, Percentiles};
+use runtime::stats::{Latency, Percentiles};
 
 /// Names of vision's stages, in `vision::stage` order.
 pub const STAGE_NAMES: [&str; vision::stage::COUNT] =

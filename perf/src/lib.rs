@@ -26,4 +26,3 @@ pub mod memory;
 pub mod peer;
 pub mod protocol;
 pub mod report;
-pub mod stats;

@@ -10,7 +10,7 @@ use serde::{Deserialize, Serialize};
 use crate::cell::{SlipBench, VisionBench};
 use crate::machine::Machine;
 use crate::memory::{Resident, ServiceShm};
-use crate::stats::{Percentiles, us};
+use runtime::stats::{Percentiles, us};
 
 /// One measured variant.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

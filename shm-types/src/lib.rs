@@ -19,10 +19,12 @@
 
 pub mod codes;
 mod messages;
+mod registry;
 pub mod service;
 
 pub use codes::*;
 pub use messages::*;
+pub use registry::TYPE_NAMES;
 
 /// Largest number of tactels one [`TactileSample`] carries (paper 001's hand 2 has 16).
 pub const MAX_TACTELS: usize = 32;
@@ -52,6 +54,8 @@ pub trait Sealed: Stamped {
 /// What the runtime's ports need of a fixed-size message: a stamp, a finiteness check, and the
 /// CRC when it is a control message.
 pub trait Message: Stamped + Finite + Copy + bytemuck::Pod + core::fmt::Debug + 'static {
+    /// The iceoryx2 type name (`deftgrip.TactileSample.v1`), also the MCAP schema name.
+    const TYPE_NAME: &'static str;
     /// `true` for control messages, which carry a CRC.
     const SEALED: bool;
     /// Stores the CRC of a control message; does nothing for others.

@@ -5,7 +5,7 @@ use core::mem::{align_of, size_of};
 use iceoryx2_bb_derive_macros::ZeroCopySend;
 use iceoryx2_bb_elementary_traits::zero_copy_send::ZeroCopySend;
 
-use crate::{Finite, MAX_TACTELS, Message, Sealed, Stamped, crc32c};
+use crate::{Finite, MAX_TACTELS, Sealed, Stamped, crc32c};
 
 /// Starts every message (DESIGN §2).
 ///
@@ -620,25 +620,6 @@ sealed!(
     ArmState,
     SafetyOrder
 );
-
-macro_rules! message {
-    (sealed: $($t:ty),+) => {$(
-        impl Message for $t {
-            const SEALED: bool = true;
-            fn seal_if_sealed(&mut self) { Sealed::seal(self) }
-            fn crc_valid(&self) -> bool { Sealed::crc_ok(self) }
-        }
-    )+};
-    (plain: $($t:ty),+) => {$(
-        impl Message for $t {
-            const SEALED: bool = false;
-            fn seal_if_sealed(&mut self) {}
-            fn crc_valid(&self) -> bool { true }
-        }
-    )+};
-}
-message!(sealed: TactileSample, SlipState, GripCommand, ActuatorState, ArmCommand, ArmState, SafetyOrder);
-message!(plain: VisionIndexes, VisionEvent, PhaseEvent, Heartbeat, Health, BudgetViolation, WorldTruth, SceneState);
 
 macro_rules! always_finite {
     ($($t:ty),+) => {$(

@@ -29,10 +29,8 @@ pub const MESSAGE_ENCODING: &str = "json";
 pub const RAW_IMAGE: &str = "foxglove.RawImage";
 
 /// A message type the recorder can write: its fields as JSON.
+/// Its MCAP schema name is its iceoryx2 type name, [`Message::TYPE_NAME`].
 pub trait Recordable: Message {
-    /// The iceoryx2 type name, also the MCAP schema name (`deftgrip.TactileSample.v1`).
-    const TYPE_NAME: &'static str;
-
     /// Every field but the stamp, as JSON.
     fn fields(&self) -> Map<String, Value>;
 
@@ -122,10 +120,8 @@ fn name<E: TryFrom<u32> + core::fmt::Display>(code: u32) -> String {
 }
 
 macro_rules! recordable {
-    ($t:ty, $name:literal, |$m:ident| { $($k:literal : $v:expr),* $(,)? } $(, prototype = $proto:expr)?) => {
+    ($t:ty, |$m:ident| { $($k:literal : $v:expr),* $(,)? } $(, prototype = $proto:expr)?) => {
         impl Recordable for $t {
-            const TYPE_NAME: &'static str = $name;
-
             fn fields(&self) -> Map<String, Value> {
                 let $m = self;
                 let mut map = Map::new();
@@ -138,7 +134,7 @@ macro_rules! recordable {
     };
 }
 
-recordable!(TactileSample, "deftgrip.TactileSample.v1", |m| {
+recordable!(TactileSample, |m| {
     "n_tactels": m.n_tactels,
     "board_seq": m.board_seq,
     "force_n": m.forces(),
@@ -149,7 +145,7 @@ recordable!(TactileSample, "deftgrip.TactileSample.v1", |m| {
     s
 });
 
-recordable!(VisionIndexes, "deftgrip.VisionIndexes.v1", |m| {
+recordable!(VisionIndexes, |m| {
     "frame_seq": m.frame_seq,
     "ifg": m.ifg,
     "l_diff_px": m.l_diff_px,
@@ -164,7 +160,7 @@ recordable!(VisionIndexes, "deftgrip.VisionIndexes.v1", |m| {
     "tracked_points": m.tracked_points,
 });
 
-recordable!(VisionEvent, "deftgrip.VisionEvent.v1", |m| {
+recordable!(VisionEvent, |m| {
     "frame_seq": m.frame_seq,
     "kind": m.kind,
     "kind_name": name::<VisionEventKind>(m.kind),
@@ -173,7 +169,7 @@ recordable!(VisionEvent, "deftgrip.VisionEvent.v1", |m| {
     "threshold": m.threshold,
 });
 
-recordable!(SlipState, "deftgrip.SlipState.v1", |m| {
+recordable!(SlipState, |m| {
     "sample_seq": m.sample_seq,
     "f_inf": m.f_inf,
     "beta": m.beta,
@@ -184,7 +180,7 @@ recordable!(SlipState, "deftgrip.SlipState.v1", |m| {
     "crc": m.crc,
 });
 
-recordable!(GripCommand, "deftgrip.GripCommand.v1", |m| {
+recordable!(GripCommand, |m| {
     "mode": m.mode,
     "mode_name": name::<GripMode>(m.mode),
     "cause": m.cause,
@@ -195,7 +191,7 @@ recordable!(GripCommand, "deftgrip.GripCommand.v1", |m| {
     "crc": m.crc,
 });
 
-recordable!(ActuatorState, "deftgrip.ActuatorState.v1", |m| {
+recordable!(ActuatorState, |m| {
     "command_seq": m.command_seq,
     "applied_ns": m.applied_ns,
     "position_rad": m.position_rad,
@@ -211,7 +207,7 @@ recordable!(ActuatorState, "deftgrip.ActuatorState.v1", |m| {
     "crc": m.crc,
 });
 
-recordable!(ArmCommand, "deftgrip.ArmCommand.v1", |m| {
+recordable!(ArmCommand, |m| {
     "kind": m.kind,
     "kind_name": name::<ArmCommandKind>(m.kind),
     "segment": m.segment,
@@ -220,7 +216,7 @@ recordable!(ArmCommand, "deftgrip.ArmCommand.v1", |m| {
     "crc": m.crc,
 });
 
-recordable!(ArmState, "deftgrip.ArmState.v1", |m| {
+recordable!(ArmState, |m| {
     "pose": m.pose,
     "velocity_mm_s": m.velocity_mm_s,
     "accel_mm_s2": m.accel_mm_s2,
@@ -231,7 +227,7 @@ recordable!(ArmState, "deftgrip.ArmState.v1", |m| {
     "crc": m.crc,
 });
 
-recordable!(PhaseEvent, "deftgrip.PhaseEvent.v1", |m| {
+recordable!(PhaseEvent, |m| {
     "from": m.from,
     "from_name": name::<Phase>(m.from),
     "to": m.to,
@@ -241,14 +237,14 @@ recordable!(PhaseEvent, "deftgrip.PhaseEvent.v1", |m| {
     "grip_n": m.grip_n,
 });
 
-recordable!(Heartbeat, "deftgrip.Heartbeat.v1", |m| {
+recordable!(Heartbeat, |m| {
     "loop_count": m.loop_count,
     "pid": m.pid,
     "state": m.state,
     "state_name": name::<ProcessState>(m.state),
 });
 
-recordable!(Health, "deftgrip.Health.v1", |m| {
+recordable!(Health, |m| {
     "loop_count": m.loop_count,
     "deadline_misses": m.deadline_misses,
     "lateness_max_ns": m.lateness_max_ns,
@@ -261,7 +257,7 @@ recordable!(Health, "deftgrip.Health.v1", |m| {
     "rt_flags": m.rt_flags,
 });
 
-recordable!(BudgetViolation, "deftgrip.BudgetViolation.v1", |m| {
+recordable!(BudgetViolation, |m| {
     "subject": m.subject,
     "kind": m.kind,
     "kind_name": name::<ViolationKind>(m.kind),
@@ -270,7 +266,7 @@ recordable!(BudgetViolation, "deftgrip.BudgetViolation.v1", |m| {
     "cause_seq": m.cause_seq,
 });
 
-recordable!(SafetyOrder, "deftgrip.SafetyOrder.v1", |m| {
+recordable!(SafetyOrder, |m| {
     "order": m.order,
     "order_name": name::<SafetyOrderKind>(m.order),
     "cause_process": m.cause_process,
@@ -279,7 +275,7 @@ recordable!(SafetyOrder, "deftgrip.SafetyOrder.v1", |m| {
     "crc": m.crc,
 });
 
-recordable!(WorldTruth, "deftgrip.WorldTruth.v1", |m| {
+recordable!(WorldTruth, |m| {
     "flags": m.flags,
     "object_id": m.object_id,
     "force_n": m.force_n,
@@ -292,7 +288,7 @@ recordable!(WorldTruth, "deftgrip.WorldTruth.v1", |m| {
     "joints_rad": m.joints_rad,
 });
 
-recordable!(SceneState, "deftgrip.SceneState.v1", |m| {
+recordable!(SceneState, |m| {
     "object_id": m.object_id,
     "flags": m.flags,
     "shape": m.shape,

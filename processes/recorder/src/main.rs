@@ -14,12 +14,8 @@ use runtime::cycle::{Flow, loop_stats, run_periodic};
 use runtime::liveness::Liveness;
 use runtime::process::ProcessCtx;
 use runtime::{FrameInput, Input, InputCounts, RuntimeError, monotonic_ns};
+use shm_types::ProcessState;
 use shm_types::service::{Payload, Topic};
-use shm_types::{
-    ActuatorState, ArmCommand, ArmState, BudgetViolation, GripCommand, Health, Heartbeat,
-    PhaseEvent, ProcessState, SafetyOrder, SceneState, SlipState, TactileSample, VisionEvent,
-    VisionIndexes, WorldTruth,
-};
 
 /// How often the `recorder/stats` channel gets a report.
 const STATS_NS: u64 = 1_000_000_000;
@@ -184,29 +180,13 @@ fn tap(
         }
         Payload::Message(name) => name,
     };
-    match type_name {
-        TactileSample::TYPE_NAME => message::<TactileSample>(ctx, topic, channel),
-        VisionIndexes::TYPE_NAME => message::<VisionIndexes>(ctx, topic, channel),
-        VisionEvent::TYPE_NAME => message::<VisionEvent>(ctx, topic, channel),
-        SlipState::TYPE_NAME => message::<SlipState>(ctx, topic, channel),
-        GripCommand::TYPE_NAME => message::<GripCommand>(ctx, topic, channel),
-        ArmCommand::TYPE_NAME => message::<ArmCommand>(ctx, topic, channel),
-        PhaseEvent::TYPE_NAME => message::<PhaseEvent>(ctx, topic, channel),
-        ActuatorState::TYPE_NAME => message::<ActuatorState>(ctx, topic, channel),
-        ArmState::TYPE_NAME => message::<ArmState>(ctx, topic, channel),
-        WorldTruth::TYPE_NAME => message::<WorldTruth>(ctx, topic, channel),
-        SceneState::TYPE_NAME => message::<SceneState>(ctx, topic, channel),
-        Heartbeat::TYPE_NAME => message::<Heartbeat>(ctx, topic, channel),
-        Health::TYPE_NAME => message::<Health>(ctx, topic, channel),
-        BudgetViolation::TYPE_NAME => message::<BudgetViolation>(ctx, topic, channel),
-        SafetyOrder::TYPE_NAME => message::<SafetyOrder>(ctx, topic, channel),
-        other => Err(RuntimeError::Other(format!(
-            "{}: process \"{}\": input {} carries {other}, which the recorder cannot write",
-            ctx.graph.path.display(),
-            ctx.spec.name,
-            topic.name
-        ))),
-    }
+    shm_types::with_message_type!(type_name, T => message::<T>(ctx, topic, channel),
+    else Err(RuntimeError::Other(format!(
+        "{}: process \"{}\": input {} carries {type_name}, which the recorder cannot write",
+        ctx.graph.path.display(),
+        ctx.spec.name,
+        topic.name
+    ))))
 }
 
 fn stats_schema() -> Vec<u8> {

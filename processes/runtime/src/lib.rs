@@ -19,6 +19,7 @@ pub mod port;
 pub mod process;
 pub mod rt;
 pub mod spawn;
+pub mod stats;
 
 pub use check::{InputCheck, InputCounts};
 pub use clock::monotonic_ns;

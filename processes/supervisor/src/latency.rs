@@ -5,8 +5,10 @@
 
 use std::collections::VecDeque;
 
-use hdrhistogram::Histogram;
 use serde::Serialize;
+use shm_types::Stamp;
+
+use crate::plan::Plan;
 
 /// Latency percentiles of one hop or chain, microseconds, against its budget.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -29,10 +31,10 @@ pub struct Percentiles {
     pub misses: u64,
 }
 
-/// An HdrHistogram of latencies in nanoseconds (1 ns – 60 s, 3 significant digits).
+/// Latencies in nanoseconds ([`runtime::stats::Latency`]) against an optional budget.
 #[derive(Debug, Clone)]
 pub struct Latency {
-    hist: Histogram<u64>,
+    samples: runtime::stats::Latency,
     budget_ns: Option<u64>,
     misses: u64,
 }
@@ -41,8 +43,7 @@ impl Latency {
     /// Empty, with an optional budget.
     pub fn new(budget_ns: Option<u64>) -> Self {
         Latency {
-            hist: Histogram::new_with_bounds(1, 60_000_000_000, 3)
-                .expect("static histogram bounds are valid"),
+            samples: runtime::stats::Latency::new(),
             budget_ns,
             misses: 0,
         }
@@ -50,7 +51,7 @@ impl Latency {
 
     /// Records one latency; `true` when it broke the budget.
     pub fn record(&mut self, latency_ns: u64) -> bool {
-        self.hist.saturating_record(latency_ns.max(1));
+        self.samples.record(latency_ns);
         let miss = self.budget_ns.is_some_and(|b| latency_ns > b);
         self.misses += u64::from(miss);
         miss
@@ -58,20 +59,12 @@ impl Latency {
 
     /// Samples recorded.
     pub fn count(&self) -> u64 {
-        self.hist.len()
+        self.samples.len()
     }
 
     /// The latency at quantile `q` (0 to 1), nanoseconds; 0 when nothing was recorded.
     pub fn value_at_quantile(&self, q: f64) -> u64 {
-        if self.hist.is_empty() {
-            0
-        } else if q >= 1.0 {
-            self.hist.max()
-        } else if q <= 0.0 {
-            self.hist.min()
-        } else {
-            self.hist.value_at_quantile(q)
-        }
+        self.samples.value_at_quantile(q)
     }
 
     /// Samples over budget.
@@ -81,26 +74,15 @@ impl Latency {
 
     /// The report line.
     pub fn percentiles(&self, name: &str) -> Percentiles {
-        let us = |ns: u64| ns as f64 / 1e3;
-        let q = |q: f64| {
-            if self.hist.is_empty() {
-                0.0
-            } else {
-                us(self.hist.value_at_quantile(q))
-            }
-        };
+        let us = |q: f64| self.samples.value_at_quantile(q) as f64 / 1e3;
         Percentiles {
             name: name.to_string(),
-            count: self.hist.len(),
-            p50_us: q(0.5),
-            p99_us: q(0.99),
-            p999_us: q(0.999),
-            max_us: if self.hist.is_empty() {
-                0.0
-            } else {
-                us(self.hist.max())
-            },
-            budget_us: self.budget_ns.map(us),
+            count: self.samples.len(),
+            p50_us: us(0.5),
+            p99_us: us(0.99),
+            p999_us: us(0.999),
+            max_us: us(1.0),
+            budget_us: self.budget_ns.map(|b| b as f64 / 1e3),
             misses: self.misses,
         }
     }
@@ -138,6 +120,150 @@ impl OriginRing {
             .filter(|e| e.0 == origin_ns)
             .map(|e| e.1)
             .min()
+    }
+}
+
+/// One latency measured from a message that just arrived.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Measured {
+    /// `Hop` or `Chain`.
+    pub kind: Span,
+    /// Index into [`Plan::hops`] or [`Plan::chains`].
+    pub index: usize,
+    /// Latency, nanoseconds.
+    pub latency_ns: u64,
+    /// Over the budget.
+    pub miss: bool,
+}
+
+/// What a latency spans.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Span {
+    /// `from → process → to`, budget = the process's deadline.
+    Hop,
+    /// An end-to-end chain of the graph file, with its budget.
+    Chain,
+}
+
+/// The one hop and chain matcher: the supervisor, `deftgrip run`'s observer and `deftgrip top`
+/// measure with it. A hop `from → process → to` lasts from the publication of the `from`
+/// message to that of the `to` message with the same origin published by the hop's process
+/// (the start must precede the end: in a loop ping → echo → ping the later message of the same
+/// origin is not the cause of the earlier one); a chain lasts from the origin to the `to`
+/// message, for an origin seen on the chain's `from`.
+#[derive(Debug, Clone)]
+pub struct Latencies {
+    plan: Plan,
+    rings: Vec<OriginRing>,
+    hops: Vec<Latency>,
+    chains: Vec<Latency>,
+}
+
+impl Latencies {
+    /// Empty histograms for `plan`'s hops (budget = the process's deadline) and chains,
+    /// remembering the last `ring` messages of each topic to match origins.
+    pub fn new(plan: &Plan, ring: usize) -> Self {
+        Latencies {
+            hops: plan
+                .hops
+                .iter()
+                .map(|h| Latency::new(plan.hop_budget_ns(h)))
+                .collect(),
+            chains: plan
+                .chains
+                .iter()
+                .map(|c| Latency::new(Some(c.budget_ns)))
+                .collect(),
+            rings: vec![OriginRing::new(ring); plan.topics.len()],
+            plan: plan.clone(),
+        }
+    }
+
+    /// The plan measured.
+    pub fn plan(&self) -> &Plan {
+        &self.plan
+    }
+
+    /// Remembers the origin of a message of `topic` (index into [`Plan::topics`]), so that
+    /// later messages with the same origin can be matched to it.
+    pub fn remember(&mut self, topic: usize, stamp: &Stamp) {
+        if let Some(r) = self.rings.get_mut(topic) {
+            r.push(stamp.origin_ns, stamp.publish_ns, stamp.source);
+        }
+    }
+
+    /// Records the latencies a message of `topic` ends into `out`: a hop when its publisher is
+    /// the hop's process and the hop's input carried the same origin earlier; a chain when its
+    /// origin was seen on the chain's start.
+    pub fn measure(&mut self, topic: usize, stamp: &Stamp, out: &mut Vec<Measured>) {
+        if topic >= self.rings.len() {
+            return;
+        }
+        for (h, hop) in self.plan.hops.iter().enumerate() {
+            if hop.to != topic || hop.process != stamp.source {
+                continue;
+            }
+            if let Some(start) = self.rings[hop.from]
+                .publish_of(stamp.origin_ns)
+                .filter(|&s| s <= stamp.publish_ns)
+            {
+                let latency_ns = stamp.publish_ns - start;
+                let miss = self.hops[h].record(latency_ns);
+                out.push(Measured {
+                    kind: Span::Hop,
+                    index: h,
+                    latency_ns,
+                    miss,
+                });
+            }
+        }
+        for (c, chain) in self.plan.chains.iter().enumerate() {
+            if chain.to != topic || self.rings[chain.from].publish_of(stamp.origin_ns).is_none() {
+                continue;
+            }
+            let latency_ns = stamp.publish_ns.saturating_sub(stamp.origin_ns);
+            let miss = self.chains[c].record(latency_ns);
+            out.push(Measured {
+                kind: Span::Chain,
+                index: c,
+                latency_ns,
+                miss,
+            });
+        }
+    }
+
+    /// [`remember`](Self::remember) then [`measure`](Self::measure), for readers that see one
+    /// message at a time.
+    pub fn observe(&mut self, topic: usize, stamp: &Stamp) -> Vec<Measured> {
+        let mut out = Vec::new();
+        self.remember(topic, stamp);
+        self.measure(topic, stamp, &mut out);
+        out
+    }
+
+    /// The histogram of hop `i` of the plan.
+    pub fn hop(&self, i: usize) -> &Latency {
+        &self.hops[i]
+    }
+
+    /// Percentiles of every hop, in plan order.
+    pub fn hops(&self) -> Vec<Percentiles> {
+        self.plan
+            .hops
+            .iter()
+            .zip(&self.hops)
+            .map(|(h, l)| l.percentiles(&h.name))
+            .collect()
+    }
+
+    /// Percentiles of every chain, in plan order.
+    pub fn chains(&self) -> Vec<Percentiles> {
+        self.plan
+            .chains
+            .iter()
+            .zip(&self.chains)
+            .map(|(c, l)| l.percentiles(&c.name))
+            .collect()
     }
 }
 

@@ -14,7 +14,7 @@ use shm_types::{
 
 use crate::clock::{Clock, iso_utc};
 use crate::event::{Event, EventKind, FaultRecord};
-use crate::latency::{Latency, OriginRing, Percentiles};
+use crate::latency::{Latencies, Measured, Span};
 use crate::plan::{Plan, Role};
 
 const MS: u64 = 1_000_000;
@@ -210,7 +210,6 @@ impl Proc {
 
 #[derive(Debug, Clone)]
 struct ChainState {
-    latency: Latency,
     last_miss_ns: Option<u64>,
     last_log_ns: Option<u64>,
     unlogged: u64,
@@ -249,9 +248,9 @@ enum Phase {
 pub struct Supervisor {
     plan: Plan,
     procs: Vec<Proc>,
-    rings: Vec<OriginRing>,
+    latencies: Latencies,
+    measured: Vec<Measured>,
     topics: Vec<TopicStats>,
-    hops: Vec<Latency>,
     chains: Vec<ChainState>,
     causes: Vec<Cause>,
     degraded: Vec<usize>,
@@ -272,16 +271,10 @@ impl Supervisor {
     /// A supervisor for `plan`, started now.
     pub fn new(plan: Plan, clock: &dyn Clock) -> Self {
         let n = plan.processes.len();
-        let hops = plan
-            .hops
-            .iter()
-            .map(|h| Latency::new(plan.hop_budget_ns(h)))
-            .collect();
         let chains = plan
             .chains
             .iter()
-            .map(|c| ChainState {
-                latency: Latency::new(Some(c.budget_ns)),
+            .map(|_| ChainState {
                 last_miss_ns: None,
                 last_log_ns: None,
                 unlogged: 0,
@@ -289,9 +282,9 @@ impl Supervisor {
             .collect();
         Supervisor {
             procs: vec![Proc::new(); n],
-            rings: vec![OriginRing::new(RING); plan.topics.len()],
+            latencies: Latencies::new(&plan, RING),
+            measured: Vec::with_capacity(16),
             topics: vec![TopicStats::default(); plan.topics.len()],
-            hops,
             chains,
             causes: Vec::new(),
             degraded: Vec::new(),
@@ -340,7 +333,7 @@ impl Supervisor {
         // Origins first, so a hop's end seen in the same batch as its start still matches.
         for o in observations {
             if let Observation::Message { topic, stamp } = o {
-                self.rings[*topic].push(stamp.origin_ns, stamp.publish_ns, stamp.source);
+                self.latencies.remember(*topic, stamp);
                 self.topics[*topic].messages += 1;
             }
         }
@@ -642,98 +635,94 @@ impl Supervisor {
     }
 
     fn measure(&mut self, topic: usize, stamp: &Stamp, now: u64, wall: u64) {
-        for h in 0..self.plan.hops.len() {
-            let hop = &self.plan.hops[h];
-            if hop.to != topic || hop.process != stamp.source {
+        let mut measured = std::mem::take(&mut self.measured);
+        measured.clear();
+        self.latencies.measure(topic, stamp, &mut measured);
+        for m in &measured {
+            if !m.miss {
                 continue;
             }
-            // The start must precede the end: in a loop (ping → echo → ping) the later message
-            // of the same origin is not the cause of the earlier one.
-            if let Some(start) = self.rings[hop.from]
-                .publish_of(stamp.origin_ns)
-                .filter(|&s| s <= stamp.publish_ns)
-            {
-                let latency = stamp.publish_ns.saturating_sub(start);
-                if self.hops[h].record(latency) {
-                    let budget = self.plan.processes[self.plan.by_id(hop.process).unwrap_or(0)]
-                        .deadline_ns
-                        .unwrap_or(0);
-                    self.violation(BudgetViolation {
-                        stamp: Stamp::captured_at(stamp.origin_ns),
-                        subject: h as u32,
-                        kind: ViolationKind::Hop.code(),
-                        latency_ns: latency,
-                        budget_ns: budget,
-                        cause_seq: stamp.seq,
-                    });
-                }
+            match m.kind {
+                Span::Hop => self.hop_miss(m, stamp),
+                Span::Chain => self.chain_miss(m, stamp, now, wall),
             }
         }
-        for c in 0..self.plan.chains.len() {
-            let chain = &self.plan.chains[c];
-            if chain.to != topic || self.rings[chain.from].publish_of(stamp.origin_ns).is_none() {
-                continue;
-            }
-            let latency = stamp.publish_ns.saturating_sub(stamp.origin_ns);
-            if !self.chains[c].latency.record(latency) {
-                continue;
-            }
-            let (budget_ns, on_miss, name) = (chain.budget_ns, chain.on_miss, chain.name.clone());
-            self.chains[c].last_miss_ns = Some(now);
-            self.violation(BudgetViolation {
-                stamp: Stamp::captured_at(stamp.origin_ns),
-                subject: c as u32,
-                kind: ViolationKind::Chain.code(),
-                latency_ns: latency,
-                budget_ns,
-                cause_seq: stamp.seq,
-            });
-            if on_miss == OnMiss::Count {
-                continue;
-            }
-            let st = &mut self.chains[c];
-            let due = st.last_log_ns.is_none_or(|l| now >= l + LOG_EVERY_NS);
-            if !due {
-                st.unlogged += 1;
-                continue;
-            }
-            let more = std::mem::take(&mut st.unlogged);
-            st.last_log_ns = Some(now);
-            let reaction = if on_miss == OnMiss::SafeState {
-                "HOLD + freeze arm until the chain is within budget again"
-            } else {
-                "warned"
-            };
-            let id = self.log(
-                EventKind::Violation,
-                "chain_budget",
-                None,
-                format!(
-                    "chain \"{name}\": {:.3} ms > budget {:.3} ms (seq {}){}",
-                    latency as f64 / 1e6,
-                    budget_ns as f64 / 1e6,
-                    stamp.seq,
-                    if more > 0 {
-                        format!("; {more} more miss(es) since the last line")
-                    } else {
-                        String::new()
-                    }
-                ),
-                stamp.origin_ns + budget_ns,
+        self.measured = measured;
+    }
+
+    fn hop_miss(&mut self, m: &Measured, stamp: &Stamp) {
+        let hop = &self.plan.hops[m.index];
+        let budget = self.plan.processes[self.plan.by_id(hop.process).unwrap_or(0)]
+            .deadline_ns
+            .unwrap_or(0);
+        self.violation(BudgetViolation {
+            stamp: Stamp::captured_at(stamp.origin_ns),
+            subject: m.index as u32,
+            kind: ViolationKind::Hop.code(),
+            latency_ns: m.latency_ns,
+            budget_ns: budget,
+            cause_seq: stamp.seq,
+        });
+    }
+
+    fn chain_miss(&mut self, m: &Measured, stamp: &Stamp, now: u64, wall: u64) {
+        let (c, latency) = (m.index, m.latency_ns);
+        let chain = &self.plan.chains[c];
+        let (budget_ns, on_miss, name) = (chain.budget_ns, chain.on_miss, chain.name.clone());
+        self.chains[c].last_miss_ns = Some(now);
+        self.violation(BudgetViolation {
+            stamp: Stamp::captured_at(stamp.origin_ns),
+            subject: c as u32,
+            kind: ViolationKind::Chain.code(),
+            latency_ns: latency,
+            budget_ns,
+            cause_seq: stamp.seq,
+        });
+        if on_miss == OnMiss::Count {
+            return;
+        }
+        let st = &mut self.chains[c];
+        let due = st.last_log_ns.is_none_or(|l| now >= l + LOG_EVERY_NS);
+        if !due {
+            st.unlogged += 1;
+            return;
+        }
+        let more = std::mem::take(&mut st.unlogged);
+        st.last_log_ns = Some(now);
+        let reaction = if on_miss == OnMiss::SafeState {
+            "HOLD + freeze arm until the chain is within budget again"
+        } else {
+            "warned"
+        };
+        let id = self.log(
+            EventKind::Violation,
+            "chain_budget",
+            None,
+            format!(
+                "chain \"{name}\": {:.3} ms > budget {:.3} ms (seq {}){}",
+                latency as f64 / 1e6,
+                budget_ns as f64 / 1e6,
+                stamp.seq,
+                if more > 0 {
+                    format!("; {more} more miss(es) since the last line")
+                } else {
+                    String::new()
+                }
+            ),
+            stamp.origin_ns + budget_ns,
+            now,
+            wall,
+            reaction.into(),
+        );
+        if on_miss == OnMiss::SafeState {
+            self.add_cause(
+                CauseKey::Chain(c),
+                SafetyReason::BudgetMissed,
+                SafetyOrder::NO_PROCESS,
+                id,
                 now,
                 wall,
-                reaction.into(),
             );
-            if on_miss == OnMiss::SafeState {
-                self.add_cause(
-                    CauseKey::Chain(c),
-                    SafetyReason::BudgetMissed,
-                    SafetyOrder::NO_PROCESS,
-                    id,
-                    now,
-                    wall,
-                );
-            }
         }
     }
 
@@ -1316,20 +1305,8 @@ impl Supervisor {
             stop_reason: self.stop_reason.clone(),
             exit_code: self.done(),
             processes,
-            hops: self
-                .plan
-                .hops
-                .iter()
-                .zip(&self.hops)
-                .map(|(h, l)| l.percentiles(&h.name))
-                .collect::<Vec<Percentiles>>(),
-            chains: self
-                .plan
-                .chains
-                .iter()
-                .zip(&self.chains)
-                .map(|(c, s)| s.latency.percentiles(&c.name))
-                .collect(),
+            hops: self.latencies.hops(),
+            chains: self.latencies.chains(),
             topics: self
                 .plan
                 .topics

@@ -90,68 +90,6 @@ fn plain<T>(_: &T) -> Option<Observation> {
     None
 }
 
-/// Runs `$body` with `$t` bound to the Rust type whose iceoryx2 type name is `$name`.
-macro_rules! with_type {
-    ($name:expr, $t:ident => $body:expr, else $other:expr) => {{
-        use shm_types::*;
-        match $name {
-            "deftgrip.TactileSample.v1" => {
-                type $t = TactileSample;
-                $body
-            }
-            "deftgrip.VisionIndexes.v1" => {
-                type $t = VisionIndexes;
-                $body
-            }
-            "deftgrip.VisionEvent.v1" => {
-                type $t = VisionEvent;
-                $body
-            }
-            "deftgrip.SlipState.v1" => {
-                type $t = SlipState;
-                $body
-            }
-            "deftgrip.GripCommand.v1" => {
-                type $t = GripCommand;
-                $body
-            }
-            "deftgrip.ActuatorState.v1" => {
-                type $t = ActuatorState;
-                $body
-            }
-            "deftgrip.ArmCommand.v1" => {
-                type $t = ArmCommand;
-                $body
-            }
-            "deftgrip.ArmState.v1" => {
-                type $t = ArmState;
-                $body
-            }
-            "deftgrip.PhaseEvent.v1" => {
-                type $t = PhaseEvent;
-                $body
-            }
-            "deftgrip.BudgetViolation.v1" => {
-                type $t = BudgetViolation;
-                $body
-            }
-            "deftgrip.SafetyOrder.v1" => {
-                type $t = SafetyOrder;
-                $body
-            }
-            "deftgrip.WorldTruth.v1" => {
-                type $t = WorldTruth;
-                $body
-            }
-            "deftgrip.SceneState.v1" => {
-                type $t = SceneState;
-                $body
-            }
-            _ => $other,
-        }
-    }};
-}
-
 /// A subscriber for each topic; heartbeats and health reports become their own observations.
 pub fn open_all(node: &Node, topics: &[Topic]) -> Result<Vec<Box<dyn Watch>>> {
     let mut out = Vec::with_capacity(topics.len());
@@ -167,8 +105,10 @@ pub fn open_all(node: &Node, topics: &[Topic]) -> Result<Vec<Box<dyn Watch>>> {
             Payload::Message("deftgrip.Health.v1") => {
                 typed::<Health>(node, t, i, |h| Some(Observation::Health(*h)))?
             }
-            Payload::Message(name) => with_type!(name, T => typed::<T>(node, t, i, plain::<T>)?,
-                else bail!("topic {}: the supervisor does not know the type {name}", t.name)),
+            Payload::Message(name) => {
+                shm_types::with_message_type!(name, T => typed::<T>(node, t, i, plain::<T>)?,
+                else bail!("topic {}: the supervisor does not know the type {name}", t.name))
+            }
         };
         out.push(w);
     }
@@ -210,8 +150,10 @@ pub fn create_commands(node: &Node, topics: &[Topic]) -> Result<Vec<Held>> {
         let Payload::Message(name) = t.payload else {
             continue;
         };
-        held.push(with_type!(name, T => create::<T>(node, t)?,
-            else bail!("command service {}: unknown type {name}", t.name)));
+        held.push(
+            shm_types::with_message_type!(name, T => create::<T>(node, t)?,
+            else bail!("command service {}: unknown type {name}", t.name)),
+        );
     }
     Ok(held)
 }

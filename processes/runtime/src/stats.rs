@@ -1,5 +1,6 @@
-//! Latency histograms (HdrHistogram, 3 significant digits, 1 ns to 60 s) and the percentiles
-//! every table of the report shows.
+//! Latency histograms (HdrHistogram, 3 significant digits, 1 ns to 60 s) and their percentiles:
+//! the one histogram type of deftgrip. The benchmarks report [`Percentiles`]; the supervisor's
+//! hop and chain latencies (`supervisor::latency::Latency`) keep one of these with a budget.
 
 use hdrhistogram::Histogram;
 use serde::{Deserialize, Serialize};
@@ -58,6 +59,21 @@ impl Latency {
     /// `true` before the first sample.
     pub fn is_empty(&self) -> bool {
         self.histogram.is_empty()
+    }
+
+    /// The sample at quantile `q` (0 to 1; 0 is the smallest, 1 the largest), nanoseconds; 0
+    /// when empty.
+    pub fn value_at_quantile(&self, q: f64) -> u64 {
+        let h = &self.histogram;
+        if h.is_empty() {
+            0
+        } else if q >= 1.0 {
+            h.max()
+        } else if q <= 0.0 {
+            h.min()
+        } else {
+            h.value_at_quantile(q)
+        }
     }
 
     /// The percentiles of the samples so far (all zero when empty).
