@@ -25,6 +25,14 @@ use shm_types::{
 use crate::report;
 use crate::stamps::{self, Latencies, Span, StampSource};
 
+/// Whether a pick succeeded, by paper 000's e_success (§IV-B), from the world's ground truth:
+/// the object was lifted (held clear of the table at some point) and not dropped before the
+/// end of the trajectory (the place pose). Both executors judge with this. At the place pose
+/// the object may rest on the table again, so "held at that instant" is not the test.
+pub fn judge(reached_place: bool, held_seen: bool, dropped_before_place: bool) -> bool {
+    reached_place && held_seen && !dropped_before_place
+}
+
 /// One pick and how it went, judged by the world's ground truth.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct PickRow {
@@ -34,6 +42,9 @@ pub struct PickRow {
     pub success: bool,
     /// Damaged or crushed.
     pub damaged: bool,
+    /// Fell out of the hand during the pick.
+    #[serde(default)]
+    pub dropped: bool,
     /// Peak total grip force, newtons.
     pub peak_force_n: f32,
     /// Grip increases that answered a slip (tactile regulator or vision slip/rotation).
@@ -50,13 +61,17 @@ pub struct PickRow {
     pub outcome: String,
     /// Wall time of the pick, seconds.
     pub duration_s: f64,
+    /// The phases the grasp machine entered, from Approach on, in order.
+    #[serde(default)]
+    pub phases: Vec<String>,
 }
 
 #[derive(Debug)]
 struct Open {
     object_id: u32,
     started_ns: u64,
-    held_at_place: bool,
+    /// The pick reached the place pose.
+    reached_place: bool,
     dropped_before_place: bool,
     slips: u32,
     latency: Histogram<u64>,
@@ -66,6 +81,8 @@ struct Open {
     peak_force_n: f32,
     /// Truth flags seen during the pick, ORed.
     flags: u32,
+    /// Phases entered since Approach.
+    phases: Vec<String>,
 }
 
 /// Grip commands that wait for the actuator state that applied them.
@@ -234,7 +251,7 @@ impl Observer {
             .find(|c| c.from == service::TACTILE_SAMPLE || c.to == service::ACTUATOR_STATE)
             .map_or(80_000_000, |c| c.budget.as_nanos() as u64);
         let plan = supervisor::Plan::new(graph)?;
-        let latencies = Latencies::new(&plan);
+        let latencies = Latencies::new(&plan, stamps::RING);
         let mut taps = Vec::new();
         for c in &plan.chains {
             for t in [c.from, c.to] {
@@ -403,12 +420,15 @@ impl Observer {
         };
         self.series.phase.push(x, f64::from(from.code()));
         self.series.phase.push(x, f64::from(to.code()));
+        if let Some(open) = &mut self.open {
+            open.phases.push(to.name().to_string());
+        }
         match to {
             Phase::Approach => {
                 self.open = Some(Open {
                     object_id: self.last_truth.map_or(0, |t| t.object_id),
                     started_ns: p.stamp.publish_ns,
-                    held_at_place: false,
+                    reached_place: false,
                     dropped_before_place: false,
                     slips: 0,
                     latency: hist(),
@@ -416,12 +436,12 @@ impl Observer {
                     last_truth: self.last_truth,
                     peak_force_n: 0.0,
                     flags: 0,
+                    phases: Vec::new(),
                 });
             }
             Phase::Place => {
                 if let Some(open) = &mut self.open {
-                    let t = open.last_truth.unwrap_or(bytemuck::Zeroable::zeroed());
-                    open.held_at_place = t.flags & WorldTruth::HELD != 0;
+                    open.reached_place = true;
                     open.dropped_before_place = open.flags & WorldTruth::DROPPED != 0;
                 }
             }
@@ -449,7 +469,12 @@ impl Observer {
         };
         self.rows.push(PickRow {
             object: name,
-            success: open.held_at_place && !open.dropped_before_place,
+            success: judge(
+                open.reached_place,
+                open.flags & WorldTruth::HELD != 0,
+                open.dropped_before_place,
+            ),
+            dropped: open.flags & WorldTruth::DROPPED != 0,
             damaged: open.flags & (WorldTruth::DAMAGED | WorldTruth::CRUSHED) != 0,
             peak_force_n: open.peak_force_n,
             slips_corrected: open.slips,
@@ -459,6 +484,9 @@ impl Observer {
             budget_misses: open.misses,
             outcome: from.name().to_string(),
             duration_s: end_ns.saturating_sub(open.started_ns) as f64 * 1e-9,
+            phases: std::iter::once(Phase::Approach.name().to_string())
+                .chain(open.phases.iter().cloned())
+                .collect(),
         });
     }
 

@@ -434,6 +434,8 @@ pub struct Cell {
     held_seen: bool,
     /// Capture → applied of every slip-caused command, virtual ns.
     applied_ns: Vec<u64>,
+    /// Phases the grasp machine entered, in order.
+    phases: Vec<Phase>,
     applied_origin_ns: Option<u64>,
 }
 
@@ -501,9 +503,15 @@ impl Cell {
             stop_grip_n: 0.0,
             held_seen: false,
             applied_ns: Vec::with_capacity(256),
+            phases: Vec::with_capacity(32),
             applied_origin_ns: None,
             cfg: cfg.clone(),
         })
+    }
+
+    /// The phases the grasp machine entered so far, in order.
+    pub fn phases(&self) -> &[Phase] {
+        &self.phases
     }
 
     /// Records a [`FrameTrace`] for every frame vision processes (the calibration traces).
@@ -607,7 +615,7 @@ impl Cell {
         let flag = |bit| t.flags & bit != 0;
         let counts = self.grasp.counts();
         Ok(PickOutcome {
-            success: reached_end && self.held_seen && !flag(WorldTruth::DROPPED),
+            success: crate::job::judge(reached_end, self.held_seen, flag(WorldTruth::DROPPED)),
             damaged: flag(WorldTruth::DAMAGED),
             crushed: flag(WorldTruth::CRUSHED),
             dropped: flag(WorldTruth::DROPPED),
@@ -685,6 +693,9 @@ impl Cell {
     /// What one grasp step wants published, each on its lanes.
     fn publish(&mut self, out: Outputs, now: u64) {
         if let Some(e) = out.phase {
+            if let Ok(to) = Phase::try_from(e.to) {
+                self.phases.push(to);
+            }
             if e.from == Phase::Grasp.code() {
                 self.stop_index = Some(e.reason);
                 self.stop_grip_n = e.grip_n;
@@ -854,7 +865,7 @@ pub fn run_baseline(cfg: &CellConfig, force_n: f64) -> PickOutcome {
     let t = world.truth();
     let flag = |bit| t.flags & bit != 0;
     PickOutcome {
-        success: reached_end && held_seen && !flag(WorldTruth::DROPPED),
+        success: crate::job::judge(reached_end, held_seen, flag(WorldTruth::DROPPED)),
         damaged: flag(WorldTruth::DAMAGED),
         crushed: flag(WorldTruth::CRUSHED),
         dropped: flag(WorldTruth::DROPPED),

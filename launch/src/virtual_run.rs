@@ -13,7 +13,7 @@ use std::time::Instant;
 use anyhow::{Context, Result, bail};
 use grasp::GraspParams;
 use runtime::graph::Graph;
-use shm_types::service;
+use shm_types::{Phase, service};
 use world::params::WorldParams;
 
 use crate::job::{self, PickRow};
@@ -56,22 +56,37 @@ pub fn picks(graph: &Graph, seed: Option<u64>) -> Result<(u64, Vec<PickRow>)> {
     let mut rows = Vec::with_capacity(n);
     for (k, (_, object)) in sequence.iter().take(n).enumerate() {
         let cfg = CellConfig::from_graph(graph, object, gp.sensing, seed.wrapping_add(k as u64))?;
-        let o = Cell::new(&cfg)?
+        let mut cell = Cell::new(&cfg)?;
+        let o = cell
             .run_pick()
             .with_context(|| format!("pick {} ({})", k + 1, object.name))?;
+        let phases: Vec<String> = cell.phases().iter().map(|p| p.name().to_string()).collect();
+        // As the realtime observer names it: the phase a failed pick failed in, or Release.
+        let outcome = if o.reached_end {
+            Phase::Release.name().to_string()
+        } else {
+            phases
+                .iter()
+                .rev()
+                .find(|p| p.as_str() != Phase::Failed.name())
+                .cloned()
+                .unwrap_or_else(|| Phase::Idle.name().to_string())
+        };
         let ms = |ns: u64| ns as f64 * 1e-6;
         rows.push(PickRow {
             object: object.name.clone(),
             success: o.success,
             damaged: o.damaged || o.crushed,
+            dropped: o.dropped,
             peak_force_n: o.peak_force_n,
             slips_corrected: o.slips_corrected,
             latency_samples: u64::from(o.corrections_applied),
             slip_to_applied_p50_ms: ms(o.slip_to_applied_ns[0]),
             slip_to_applied_p99_ms: ms(o.slip_to_applied_ns[1]),
             budget_misses: u32::from(o.slip_to_applied_ns[1] > budget_ns),
-            outcome: if o.reached_end { "Transport" } else { "Failed" }.to_string(),
+            outcome,
             duration_s: o.duration_s,
+            phases,
         });
     }
     Ok((seed, rows))

@@ -40,6 +40,9 @@ pub struct TrialsArgs {
     /// has one, beside it as `<stem>.delays.toml`).
     #[arg(long, default_value = "launch/graphs/sim-cell.toml")]
     pub graph: PathBuf,
+    /// Paper 000: only these objects of the library, comma-separated (default: all).
+    #[arg(long, value_delimiter = ',')]
+    pub only: Vec<String>,
     /// Paper 000: tune vision's object HSV range to each food's colour (as a user does per food
     /// with `deftgrip vision`) instead of the graph's one range.
     #[arg(long)]
@@ -56,6 +59,7 @@ pub fn command(args: &TrialsArgs) -> Result<ExitCode> {
                 trials: args.trials,
                 seed: args.seed,
                 object_hsv: args.object_hsv,
+                only: args.only.clone(),
                 ..paper000::Paper000Options::new(graph)
             };
             let report = paper000::run(&opts)?;

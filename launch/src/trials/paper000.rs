@@ -57,6 +57,8 @@ pub struct Paper000Options {
     pub threads: usize,
     /// The graph whose cell runs the trials.
     pub graph: Graph,
+    /// Only these objects of the library, in this order (empty: all).
+    pub only: Vec<String>,
     /// Vision's object HSV range tuned to each food ([`object_hsv`]) instead of the
     /// graph's one range.
     pub object_hsv: bool,
@@ -72,6 +74,7 @@ impl Paper000Options {
             sensing: Sensing::Vision,
             threads: std::thread::available_parallelism().map_or(2, |n| n.get()),
             graph,
+            only: Vec::new(),
             object_hsv: false,
         }
     }
@@ -205,7 +208,7 @@ pub fn trial_seed(seed: u64, i: usize, k: usize) -> u64 {
 }
 
 fn library(opts: &Paper000Options) -> Result<Vec<ObjectSpec>> {
-    match &opts.objects {
+    let all = match &opts.objects {
         Some(path) => world::objects::load(path).map_err(|e| anyhow!("{e}")),
         None => {
             let lib = world::objects::builtin();
@@ -216,9 +219,29 @@ fn library(opts: &Paper000Options) -> Result<Vec<ObjectSpec>> {
                         .map(|(_, o)| o.clone())
                         .map_err(|e| anyhow!("{e}"))
                 })
-                .collect()
+                .collect::<Result<Vec<_>>>()
         }
+    }?;
+    if opts.only.is_empty() {
+        return Ok(all);
     }
+    opts.only
+        .iter()
+        .map(|name| {
+            all.iter()
+                .find(|o| &o.name == name)
+                .cloned()
+                .ok_or_else(|| {
+                    anyhow!(
+                        "--only {name}: no such object; the library has {}",
+                        all.iter()
+                            .map(|o| o.name.as_str())
+                            .collect::<Vec<_>>()
+                            .join(", ")
+                    )
+                })
+        })
+        .collect()
 }
 
 struct Trial {
@@ -501,20 +524,24 @@ impl Report {
 pub const PREAMBLE: &str = r#"# Paper 000 on the simulated cell
 
 Kai, Isobe, Pathak, Umeda, *Visual Feedback Control of an Underactuated Hand for Grasping
-Brittle and Soft Foods*, Table I (§IV), reproduced on deftgrip's simulated cell with the
-lock-stepped control loop of `launch/src/lockstep.rs`: the same `step` code as the realtime
-processes (world physics at 1 kHz, camera frames rendered by `world::render` and fed to
-`vision::Vision::step`, `grasp::GraspMachine`, the actuator's `SafetyLayer` between the grasp
-machine and the hand, `slip::Regulator` on 100 Hz tactile samples), on a virtual clock.
+Brittle and Soft Foods*, Table I (§IV), reproduced on deftgrip's simulated cell: the cell of
+`launch/graphs/sim-cell.toml`, the graph `deftgrip run` runs, on the virtual-clock executor of
+`launch/src/lockstep.rs` — the same `step` code as the realtime processes (world physics at the
+world's period, camera frames rendered by `world::render` and fed to `vision::Vision::step`,
+`grasp::GraspMachine`, the actuator's `SafetyLayer` between the grasp machine and the hand,
+`slip::Regulator` on the tactile samples), with every params table and period read from the
+graph file.
 
 ## How a trial runs and is judged
 
 - Vision-only sensing, as the paper's hygienic cell. Each of the 10 trials of a food has its own
   seed (`seed·1000 + 100·object + trial`): placement of the object on the table (σ 3 mm), pad
   friction (σ 5 %), tactile, servo and pixel noise all change with it.
-- Latencies are virtual delays where the graph has them: 1 ms per message hop; a camera frame's
-  indexes and events reach the grasp machine 33 ms (one frame) after capture; the actuator's
-  servo cycle is 10 ms and the grasp machine ticks at 100 Hz.
+- Delays are the realtime graph's: each message's delay is drawn from the hop delays measured on
+  a realtime run of the graph (`launch/graphs/sim-cell.delays.toml`, written by `deftgrip
+  delays`): a frame's events reach the grasp machine after the camera's render and vision's
+  own hop, a slip state after the sampler's, the regulator's and the grasp's hops. The periods
+  are the graph's (tactile 100 Hz, camera 30 fps, actuator servo cycle 10 ms, grasp 100 Hz).
 - The grasp machine publishes a grip command only on a transition; the cell re-sends the last one
   at the grasp period, as the grasp process's wiring must, or the actuator's 100 ms command
   watchdog holds the hand mid-closing.
@@ -524,17 +551,19 @@ machine and the hand, `slip::Regulator` on 100 Hz tactile samples), on a virtual
 - Baselines: `world::baseline::ConstantForce` with the servo's maximum force and with the low
   force, on the same seeds and trajectory, judged the same way.
 - The camera renders at 320×256 (0.875 mm per pixel), not 640×512, so that the whole table runs
-  in about 90 s in release mode; every pixel threshold below is for that resolution.
+  in about two minutes in release mode; every pixel threshold below is for that resolution.
+- Vision's object HSV range is the graph's one range for every food, as `deftgrip run` uses
+  (`--object-hsv` tunes one range per food instead, as a user does with `deftgrip vision`).
 
 ## Calibrated values, and why
 
-Paper 000 gives no thresholds. These are the defaults of `lockstep::CellConfig::new`, calibrated
+Paper 000 gives no thresholds. These are the values of `launch/graphs/sim-cell.toml`, calibrated
 against the world's renderer by tracing the indexes frame by frame
 (`DEFTGRIP_TRACE=tofu_a cargo test -p deftgrip --release -- --ignored --nocapture calibration`).
 
 | parameter | value | why |
 |---|---|---|
-| object HSV | food's hue ± 7 (OpenCV 0–179), S ≥ 0.7·s, V ≥ 0.35·v | the renderer shades the food by 0.7–1.0, adds texture (±7–31 %), a vertical light falloff and vignetting; saturation survives shading, so a 30 % margin keeps the whole silhouette while the table (hue 15, S ≈ 28) and background stay out. A user tunes this per food, as the paper did. |
+| object HSV | H 8–65, S ≥ 35, V ≥ 140 (one range for all twelve foods) | holds every food of Table I as the cell renders them (yellow-white to green, saturated or bright) and nothing else of the scene: blue fingers, grey table (hue 15, S ≈ 28), dark background. With `--object-hsv`: the food's hue ± 7, S ≥ 0.7·s, V ≥ 0.35·v (the renderer shades the food by 0.7–1.0 and adds texture, a light falloff and vignetting; saturation survives shading). |
 | hand HSV | H 100–130, S ≥ 120, V ≥ 50 (vision default) | the fingers are painted hue ≈ 106, S ≈ 216. |
 | `min_region_px` | 30 | the chip is only ≈ 280 px at 320×256; pixel-noise specks are < 10 px. |
 | `contour_radius_px`, `contact_overlap_px` | 3, 12 | the lunch cup is drawn narrower at the pads' height than the width the physics touches, leaving a 4–5 px gap at real contact; with radius 3 the outlines overlap once they are within 6 px, and 12 px of overlap is reached at most one frame before touch on the other foods. |
@@ -548,11 +577,34 @@ against the world's renderer by tracing the indexes frame by frame
 | `approach_force_limit_n`, `grasp_force_limit_n` | 1.2, 2.2 N per finger | the servo's current limit before and after contact: a backstop below the chip's 2.5 N break force should an index fire late. |
 | `tighten_step_n`, `hold_floor_n`, `crush_guard_n` | 0.3, 0.3, 6 N | grasp defaults (a larger step, 0.45 N, held both tofus but damaged 17 of 20); the safety layer uses the same guard and floor, and the world's finger range −0.3–1.3 rad. |
 | transport | 150 mm/s, 1 m/s² (world default 250 mm/s, 3 m/s²) | the default 3 m/s² start alone asks 1.7 N per finger of the tofu, closer to its 2.25 N damage grip than any closing can stop; the paper's MG400 path is a gentle pick-and-place. The baselines run the same path. |
+| collision watch | every 2nd approach frame (`collision_every = 2`) | paper 002's detector runs in the graph users run; with no grasp error in Table I it should find nothing, and any false detection costs a correction, as it would on the realtime cell. |
+| slip regulator | `d_max_floor_n = 0.2`, `crush_guard_n = 6`, `probe_ms = 500` | the simulated tactels' noise (σ 0.01 N) would otherwise be scaled to order one by eq. (3) (the graph file derives the floor); the grasp's guard and probe period. |
 "#;
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The same seed gives the same report, byte for byte (the wall-clock section aside); a
+    /// different seed a different one.
+    #[test]
+    fn a_trial_report_is_byte_identical_for_a_seed() {
+        let report = |seed| {
+            let opts = Paper000Options {
+                trials: 2,
+                seed,
+                only: vec!["raw_egg_a".into(), "tofu_b".into()],
+                ..Paper000Options::new(lockstep::tests::sim_cell())
+            };
+            let r = run(&opts).unwrap();
+            let md = r.markdown("");
+            let md = md.split("## Wall-clock time").next().unwrap().to_string();
+            (md, serde_json::to_string(&r).unwrap())
+        };
+        let a = report(4);
+        assert_eq!(a, report(4));
+        assert_ne!(a.1, report(5).1, "the seed changed nothing");
+    }
 
     #[test]
     fn object_hsv_wraps_around_red_and_scales_saturation() {
