@@ -131,7 +131,8 @@ pub struct CellConfig {
     pub timeout_ns: u64,
 }
 
-fn entry<'g>(graph: &'g Graph, kind: &str) -> Result<&'g ProcessSpec> {
+/// The one entry of `kind` in `graph`; an error when there is none or several.
+pub(crate) fn entry<'g>(graph: &'g Graph, kind: &str) -> Result<&'g ProcessSpec> {
     let mut of_kind = graph.processes.iter().filter(|p| p.kind == kind);
     match (of_kind.next(), of_kind.next()) {
         (Some(p), None) => Ok(p),

@@ -17,16 +17,12 @@ use shm_types::{Phase, service};
 use world::params::WorldParams;
 
 use crate::job::{self, PickRow};
-use crate::lockstep::{Cell, CellConfig};
+use crate::lockstep::{self, Cell, CellConfig};
 
 /// The picks of one virtual run of `graph` with world seed `seed` (the graph's own when
 /// `None`).
 pub fn picks(graph: &Graph, seed: Option<u64>) -> Result<(u64, Vec<PickRow>)> {
-    let world = graph
-        .processes
-        .iter()
-        .find(|p| p.kind == "world")
-        .with_context(|| format!("{}: no world process to run", graph.path.display()))?;
+    let world = lockstep::entry(graph, "world")?;
     let wp: WorldParams = graph.params(world)?;
     let library = wp.library()?;
     let sequence = wp
@@ -35,11 +31,7 @@ pub fn picks(graph: &Graph, seed: Option<u64>) -> Result<(u64, Vec<PickRow>)> {
     let seed = seed
         .or(wp.seed)
         .unwrap_or(world::WorldConfig::default().seed);
-    let grasp = graph
-        .processes
-        .iter()
-        .find(|p| p.kind == "grasp")
-        .with_context(|| format!("{}: no grasp process to run", graph.path.display()))?;
+    let grasp = lockstep::entry(graph, "grasp")?;
     let gp: GraspParams = graph.params(grasp)?;
     let budget_ns = graph
         .chains

@@ -70,8 +70,27 @@ fn phases_to_place(pick: &serde_json::Value) -> Vec<String> {
     out
 }
 
+/// Removes what iceoryx2 leaves in /dev/shm under a test's prefix once every node is gone (the
+/// node counter `dg_<prefix>_….global_mgmt`), also when the test fails.
+struct ShmGuard(String);
+
+impl Drop for ShmGuard {
+    fn drop(&mut self) {
+        let start = format!("dg_{}_", self.0);
+        if let Ok(entries) = std::fs::read_dir("/dev/shm") {
+            for e in entries.flatten() {
+                if e.file_name().to_string_lossy().starts_with(&start) {
+                    let _ = std::fs::remove_file(e.path());
+                }
+            }
+        }
+    }
+}
+
 #[test]
 fn one_pick_of_the_same_graph_file_agrees_on_both_executors() {
+    let prefix = format!("twoexec_{}", std::process::id());
+    let _shm = ShmGuard(prefix.clone());
     let dir = tempfile::tempdir().unwrap();
     let graph = one_pick_graph(dir.path(), "boiled_egg_a");
     let realtime_dir = dir.path().join("realtime");
@@ -80,7 +99,7 @@ fn one_pick_of_the_same_graph_file_agrees_on_both_executors() {
         .arg(&graph)
         .arg("--run-dir")
         .arg(&realtime_dir)
-        .env("DEFTGRIP_PREFIX", format!("twoexec_{}", std::process::id()))
+        .env("DEFTGRIP_PREFIX", &prefix)
         .output()
         .unwrap();
     assert!(
