@@ -424,7 +424,9 @@ impl Observer {
             open.phases.push(to.name().to_string());
         }
         match to {
-            Phase::Approach => {
+            // A pick starts with its first approach; the approach after a correction
+            // (paper 002's retreat and offset) is the same pick.
+            Phase::Approach if from != Phase::Correct || self.open.is_none() => {
                 self.open = Some(Open {
                     object_id: self.last_truth.map_or(0, |t| t.object_id),
                     started_ns: p.stamp.publish_ns,

@@ -721,16 +721,18 @@ impl Report {
             };
             let _ = writeln!(s, "| {} × {} | {cam} | {result} |", r.trials, r.condition);
         }
-        let _ = writeln!(
-            s,
-            "\n## Detector rate\n\n{:.2} ms per check at 640×480 ({:.2} ms reduction and \
-             Farneback flow at 160×120, {:.2} ms sampling, x-means and the area test) over {} \
-             checks: {:.0} checks per second (the paper: 2–3 frames per second). Debug or \
-             release as the trials binary was built; timed on a shared 2-core machine.\n",
-            self.check_ms, self.flow_ms, self.cluster_ms, self.checks_timed, self.fps
-        );
+        let _ = writeln!(s);
         self.fig5_markdown(&mut s);
         s.push_str(NOTES);
+        let _ = writeln!(
+            s,
+            "\n## Detector rate (wall clock)\n\nThe only figures of this report that vary from \
+             run to run. {:.2} ms per check at 640×480 ({:.2} ms reduction and \
+             Farneback flow at 160×120, {:.2} ms sampling, x-means and the area test) over {} \
+             checks: {:.0} checks per second (the paper: 2–3 frames per second). Debug or \
+             release as the trials binary was built; timed on a shared 2-core machine.",
+            self.check_ms, self.flow_ms, self.cluster_ms, self.checks_timed, self.fps
+        );
         s
     }
 
@@ -738,7 +740,8 @@ impl Report {
         let _ = writeln!(
             s,
             "## Fig. 5 — accumulated success against the number of corrections\n\n\
-             The whole pick on the lock-step cell (`launch/src/lockstep.rs`): vision at 320×256 with \
+             The whole pick on the virtual cell of `launch/graphs/sim-cell.toml` \
+             (`launch/src/lockstep.rs`, the graph's params and measured delays): vision at 320×256 with \
              the collision watch (`vision::approach::ApproachWatch`, the code the vision process \
              runs) on every 2nd approach frame, the grasp machine's reaction (retreat 2 cm, a second \
              2 cm retreat applying half the offset, the full offset kept for the next approach; 002 \
