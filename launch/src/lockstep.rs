@@ -162,6 +162,14 @@ fn params<T: serde::de::DeserializeOwned>(graph: &Graph, p: &ProcessSpec) -> Res
     graph.params(p).map_err(anyhow::Error::from)
 }
 
+/// The entry's params as its process reads them: deserialised and checked.
+fn checked<T: serde::de::DeserializeOwned + runtime::Validate>(
+    graph: &Graph,
+    p: &ProcessSpec,
+) -> Result<T> {
+    graph.checked_params(p).map_err(anyhow::Error::from)
+}
+
 impl CellConfig {
     /// The virtual cell of `graph` for one pick of `object` with `sensing`, seeded with `seed`
     /// (the world's seed: placement, friction and sensor noise; and the delays' stream).
@@ -176,7 +184,7 @@ impl CellConfig {
         };
         let w = entry(graph, "world")?;
         let physics_ns = period_ns(graph, w)?;
-        let wp: WorldParams = params(graph, w)?;
+        let wp: WorldParams = checked(graph, w)?;
         let mut world = wp
             .config((1e9 / physics_ns as f64).round() as u32)
             .map_err(|e| at(w, &e))?;
@@ -195,8 +203,7 @@ impl CellConfig {
         let frame_ns = period_ns(graph, c)?;
 
         let v = entry(graph, "vision")?;
-        let vision: VisionParams = params(graph, v)?;
-        vision.validate().map_err(|e| at(v, &e))?;
+        let vision: VisionParams = checked(graph, v)?;
         if (camera.width_px, camera.height_px) != (vision.width_px, vision.height_px) {
             bail!(
                 "{}: vision is configured for {}×{} px but the camera renders {}×{}",
@@ -209,11 +216,8 @@ impl CellConfig {
         }
 
         let t = entry(graph, "tactile")?;
-        let tactile: TactileParams = params(graph, t)?;
-        tactile.validate(&t.backend).map_err(|e| at(t, &e))?;
+        let tactile: TactileParams = checked(graph, t)?;
         let tactile_ns = period_ns(graph, t)?;
-        tactile::check_period(std::time::Duration::from_nanos(tactile_ns))
-            .map_err(|e| at(t, &e))?;
         if tactile.n_tactels != world.tactels {
             bail!(
                 "{}: process \"{}\" reads {} tactels but the world has {}",
@@ -225,18 +229,16 @@ impl CellConfig {
         }
 
         let s = entry(graph, "slip")?;
-        let slip: SlipParams = params(graph, s)?;
-        slip.validate().map_err(|e| at(s, &e))?;
+        let slip: SlipParams = checked(graph, s)?;
 
         let g = entry(graph, "grasp")?;
-        let mut grasp: GraspParams = params(graph, g)?;
+        let mut grasp: GraspParams = checked(graph, g)?;
         grasp.sensing = sensing;
         grasp.picks = 1;
         grasp.validate().map_err(|e| at(g, &e))?;
 
         let a = entry(graph, "actuator")?;
-        let act: ActuatorParams = params(graph, a)?;
-        act.safety.validate().map_err(|e| at(a, &e))?;
+        let act: ActuatorParams = checked(graph, a)?;
 
         let arm = entry(graph, "arm")?;
         let periods = Periods {

@@ -171,3 +171,15 @@ fn a_misspelt_process_param_is_refused_before_anything_starts() {
     );
     assert!(printed.contains("`crush_guard_n`"), "{printed}");
 }
+
+#[test]
+fn a_negative_crush_guard_of_the_actuator_is_refused_where_it_is_written() {
+    let (ok, printed) = check("negative_crush_guard.toml");
+    assert!(!ok, "{printed}");
+    assert!(
+        printed.starts_with(
+            "tests/graphs/negative_crush_guard.toml:16:1: hand.params.safety.crush_guard_n: -4 given;"
+        ),
+        "{printed}"
+    );
+}

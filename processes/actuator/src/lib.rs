@@ -32,6 +32,40 @@ pub struct ActuatorParams {
     pub dynamixel: Option<backend::dynamixel::T42Config>,
 }
 
+impl runtime::Validate for ActuatorParams {
+    /// The safety layer's settings, and the servos' table for the `dynamixel` backend.
+    fn validate_params(&self, entry: &runtime::ProcessSpec) -> Result<(), runtime::Invalid> {
+        self.safety.validate().map_err(|e| {
+            runtime::Invalid::new(
+                format!("safety.{}", e.key),
+                format!("{} given; {}", e.value, e.accepted),
+            )
+        })?;
+        if self.cycle_ms == 0 || self.cycle_ms > 1000 {
+            return Err(runtime::Invalid::new(
+                "cycle_ms",
+                format!("{}: a servo cycle of 1 to 1000 ms", self.cycle_ms),
+            ));
+        }
+        match (entry.backend.as_str(), &self.dynamixel) {
+            ("sim", _) => Ok(()),
+            ("dynamixel", Some(d)) => d
+                .validate()
+                .map_err(|m| runtime::Invalid::new("dynamixel", m)),
+            ("dynamixel", None) => Err(runtime::Invalid::new(
+                "dynamixel",
+                "the dynamixel backend needs a [process.params.dynamixel] table (port, fingers)",
+            )),
+            (other, _) => Err(runtime::Invalid::new(
+                "",
+                format!(
+                    "backend \"{other}\" is not an actuator backend; use \"sim\" or \"dynamixel\""
+                ),
+            )),
+        }
+    }
+}
+
 fn default_cycle_ms() -> u64 {
     10
 }

@@ -176,5 +176,5 @@ fn bad_correction_params_are_rejected() {
         ..GraspParams::default()
     };
     let e = p.validate().unwrap_err();
-    assert!(e.contains("retreat_mm"), "{e}");
+    assert_eq!(e.key, "retreat_mm", "{e}");
 }

@@ -196,7 +196,8 @@ impl Default for GraspParams {
 
 impl GraspParams {
     /// Checks ranges; the message names the key and what is accepted.
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), runtime::Invalid> {
+        use runtime::Invalid;
         let positive = [
             ("close_speed_rad_s", self.close_speed_rad_s),
             ("approach_force_limit_n", self.approach_force_limit_n),
@@ -207,22 +208,28 @@ impl GraspParams {
         ];
         for (key, v) in positive {
             if !(v.is_finite() && v > 0.0) {
-                return Err(format!("{key} = {v}: must be a positive number"));
+                return Err(Invalid::new(key, format!("{v}: must be a positive number")));
             }
         }
         if !self.hold_floor_n.is_finite()
             || self.hold_floor_n < 0.0
             || self.hold_floor_n >= self.crush_guard_n
         {
-            return Err(format!(
-                "hold_floor_n = {} must be at least 0 and below crush_guard_n = {}",
-                self.hold_floor_n, self.crush_guard_n
+            return Err(Invalid::new(
+                "hold_floor_n",
+                format!(
+                    "{} must be at least 0 and below crush_guard_n = {}",
+                    self.hold_floor_n, self.crush_guard_n
+                ),
             ));
         }
         if self.initial_force_n > self.crush_guard_n {
-            return Err(format!(
-                "initial_force_n = {} is above crush_guard_n = {}",
-                self.initial_force_n, self.crush_guard_n
+            return Err(Invalid::new(
+                "initial_force_n",
+                format!(
+                    "{} is above crush_guard_n = {}",
+                    self.initial_force_n, self.crush_guard_n
+                ),
             ));
         }
         let correction = [
@@ -235,22 +242,31 @@ impl GraspParams {
         ];
         for (key, v) in correction {
             if !(v.is_finite() && (0.0..=1000.0).contains(&v)) {
-                return Err(format!("{key} = {v}: must be a number from 0 to 1000"));
+                return Err(Invalid::new(
+                    key,
+                    format!("{v}: must be a number from 0 to 1000"),
+                ));
             }
         }
         if !self.setpoint_deadband_n.is_finite() || self.setpoint_deadband_n < 0.0 {
-            return Err(format!(
-                "setpoint_deadband_n = {}: must be 0 or more",
-                self.setpoint_deadband_n
+            return Err(Invalid::new(
+                "setpoint_deadband_n",
+                format!("{}: must be 0 or more", self.setpoint_deadband_n),
             ));
         }
         if !self.tighten_step_n.is_finite() || self.tighten_step_n < 0.0 {
-            return Err(format!(
-                "tighten_step_n = {}: must be 0 or more",
-                self.tighten_step_n
+            return Err(Invalid::new(
+                "tighten_step_n",
+                format!("{}: must be 0 or more", self.tighten_step_n),
             ));
         }
         Ok(())
+    }
+}
+
+impl runtime::Validate for GraspParams {
+    fn validate_params(&self, _entry: &runtime::ProcessSpec) -> Result<(), runtime::Invalid> {
+        self.validate()
     }
 }
 

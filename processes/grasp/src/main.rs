@@ -30,13 +30,7 @@ fn input<T: Message + iceoryx2::prelude::ZeroCopySend>(
 
 fn main() -> ExitCode {
     runtime::process::main("grasp", |ctx| {
-        let params: GraspParams = ctx.params()?;
-        params.validate().map_err(|m| {
-            RuntimeError::Other(format!(
-                "{}: [process.params] {m}",
-                ctx.graph.path.display()
-            ))
-        })?;
+        let params: GraspParams = ctx.checked_params()?;
         let Release::Periodic(period) = ctx.spec.release else {
             return Err(RuntimeError::Other(format!(
                 "process \"{}\" needs a period",

@@ -225,12 +225,12 @@ fn params_out_of_range_are_refused_with_the_key() {
         initial_force_n: 9.0,
         ..GraspParams::default()
     };
-    assert!(bad.validate().unwrap_err().contains("initial_force_n"));
+    assert_eq!(bad.validate().unwrap_err().key, "initial_force_n");
     let bad = GraspParams {
         close_speed_rad_s: f32::NAN,
         ..GraspParams::default()
     };
-    assert!(bad.validate().unwrap_err().contains("close_speed_rad_s"));
+    assert_eq!(bad.validate().unwrap_err().key, "close_speed_rad_s");
     assert!(GraspParams::default().validate().is_ok());
 }
 

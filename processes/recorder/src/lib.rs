@@ -90,6 +90,13 @@ pub struct ParamError {
     pub message: String,
 }
 
+impl runtime::Validate for RecorderParams {
+    fn validate_params(&self, _entry: &runtime::ProcessSpec) -> Result<(), runtime::Invalid> {
+        self.validate()
+            .map_err(|e| runtime::Invalid::new(e.key, e.message))
+    }
+}
+
 impl RecorderParams {
     /// Checks every range.
     pub fn validate(&self) -> Result<(), ParamError> {

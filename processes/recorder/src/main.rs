@@ -219,8 +219,7 @@ fn run(ctx: &ProcessCtx) -> Result<(), RuntimeError> {
             ctx.spec.name
         ))
     };
-    let params: RecorderParams = ctx.params()?;
-    params.validate().map_err(|e| cfg_err(e.to_string()))?;
+    let params: RecorderParams = ctx.checked_params()?;
     if ctx.spec.inputs.is_empty() {
         return Err(cfg_err(
             "the recorder has no [[process.input]]; list every topic to record".into(),

@@ -156,6 +156,46 @@ impl fmt::Display for ConfigError {
 
 impl std::error::Error for ConfigError {}
 
+/// What is wrong with one key of a `[process.params]` table: its path below the table
+/// (`safety.crush_guard_n`), and what is wrong and what is accepted.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Invalid {
+    /// Path below `[process.params]`; empty for the table as a whole.
+    pub key: String,
+    /// What is wrong and what is accepted.
+    pub message: String,
+}
+
+impl Invalid {
+    /// An error about `key`.
+    pub fn new(key: impl Into<String>, message: impl Into<String>) -> Self {
+        Invalid {
+            key: key.into(),
+            message: message.into(),
+        }
+    }
+}
+
+impl fmt::Display for Invalid {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        if self.key.is_empty() {
+            write!(f, "{}", self.message)
+        } else {
+            write!(f, "{}: {}", self.key, self.message)
+        }
+    }
+}
+
+impl std::error::Error for Invalid {}
+
+/// A `[process.params]` type that checks what its fields' types cannot say: ranges, relations
+/// between keys, and what its entry (backend, period) needs. Read through
+/// [`Graph::checked_params`].
+pub trait Validate {
+    /// `Ok` when the params can run as `entry`; otherwise the first key that is wrong.
+    fn validate_params(&self, entry: &ProcessSpec) -> Result<(), Invalid>;
+}
+
 /// Line and column (1-based) of byte `offset` in `source`.
 pub fn line_col(source: &str, offset: usize) -> (usize, usize) {
     let before = &source[..offset.min(source.len())];
@@ -548,26 +588,51 @@ impl Graph {
         let value = toml::Value::Table(process.params.clone());
         serde_path_to_error::deserialize(value).map_err(|e| {
             let key = e.path().to_string();
-            let leaf = key.rsplit('.').next().unwrap_or("").to_string();
-            let region = &self.source[process.params_span.clone()];
-            let offset = region
-                .find(&format!("\n{leaf}"))
-                .map(|o| process.params_span.start + o + 1)
-                .unwrap_or(process.params_span.start);
-            let (line, column) = line_col(&self.source, offset);
-            let key = if key == "." {
-                format!("{}.params", process.name)
-            } else {
-                format!("{}.params.{key}", process.name)
-            };
-            ConfigError {
-                path: self.path.clone(),
-                line,
-                column,
-                key,
-                message: e.into_inner().to_string(),
-            }
+            self.params_error(process, &key, e.into_inner().to_string())
         })
+    }
+
+    /// [`Graph::params`], then the type's own [`Validate`] check (ranges, relations between
+    /// keys, what the entry's backend and period need): the one way every reader of a params
+    /// table — the process, `deftgrip check`, the virtual cell — accepts or refuses it, with
+    /// the same located message.
+    pub fn checked_params<T: DeserializeOwned + Validate>(
+        &self,
+        process: &ProcessSpec,
+    ) -> Result<T, ConfigError> {
+        let params: T = self.params(process)?;
+        params
+            .validate_params(process)
+            .map_err(|e| self.params_error(process, &e.key, e.message))?;
+        Ok(params)
+    }
+
+    /// An error about `key` (a path below `[process.params]`, "." or "" for the table) of
+    /// `process`, at the line of the key's last part inside the table when it is written there.
+    fn params_error(&self, process: &ProcessSpec, key: &str, message: String) -> ConfigError {
+        let leaf = key.rsplit('.').next().unwrap_or("").to_string();
+        // The params table and its sub-tables (`[process.params.safety]`), up to the next
+        // array entry (`[[process]]`, `[[process.input]]`, `[[chain]]`).
+        let rest = &self.source[process.params_span.start..];
+        let region = &rest[..rest.find("\n[[").unwrap_or(rest.len())];
+        let offset = (!leaf.is_empty())
+            .then(|| region.find(&format!("\n{leaf}")))
+            .flatten()
+            .map(|o| process.params_span.start + o + 1)
+            .unwrap_or(process.params_span.start);
+        let (line, column) = line_col(&self.source, offset);
+        let key = if key == "." || key.is_empty() {
+            format!("{}.params", process.name)
+        } else {
+            format!("{}.params.{key}", process.name)
+        };
+        ConfigError {
+            path: self.path.clone(),
+            line,
+            column,
+            key,
+            message,
+        }
     }
 
     /// The publishers of `topic`, by name.

@@ -24,7 +24,7 @@ pub mod stats;
 pub use check::{InputCheck, InputCounts};
 pub use clock::monotonic_ns;
 pub use cycle::{Exit, Flow, LoopStats, Tick, run_periodic, run_triggered};
-pub use graph::{ConfigError, Graph, ProcessSpec, Release};
+pub use graph::{ConfigError, Graph, Invalid, ProcessSpec, Release, Validate};
 pub use node::Node;
 pub use port::{FrameInput, FrameOutput, Input, Output};
 

@@ -47,6 +47,15 @@ impl ProcessCtx {
         self.graph.params(&self.spec).map_err(RuntimeError::Config)
     }
 
+    /// Parses and checks the `[process.params]` table ([`Graph::checked_params`]).
+    pub fn checked_params<T: serde::de::DeserializeOwned + crate::graph::Validate>(
+        &self,
+    ) -> Result<T, RuntimeError> {
+        self.graph
+            .checked_params(&self.spec)
+            .map_err(RuntimeError::Config)
+    }
+
     /// Opens the context from explicit arguments (used by `main` and by in-process tests).
     pub fn open(args: &ProcessArgs, kind: &str) -> Result<Self, RuntimeError> {
         let graph = Graph::load(&args.graph).map_err(RuntimeError::Config)?;

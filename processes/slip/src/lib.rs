@@ -140,6 +140,13 @@ impl Default for SlipParams {
     }
 }
 
+impl runtime::Validate for SlipParams {
+    fn validate_params(&self, _entry: &runtime::ProcessSpec) -> Result<(), runtime::Invalid> {
+        self.validate()
+            .map_err(|e| runtime::Invalid::new(e.key, format!("{} given; {}", e.value, e.accepted)))
+    }
+}
+
 /// A setting outside what the regulator accepts.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 #[error("slip parameter `{key}` = {value}: {accepted}")]

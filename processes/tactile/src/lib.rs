@@ -118,6 +118,22 @@ pub fn check_period(period: Duration) -> Result<Duration, SettingError> {
     }
 }
 
+impl runtime::Validate for TactileParams {
+    /// The params for the entry's backend, and the entry's period (50–1000 Hz).
+    fn validate_params(&self, entry: &runtime::ProcessSpec) -> Result<(), runtime::Invalid> {
+        if let runtime::Release::Periodic(period) = entry.release {
+            check_period(period).map_err(|e| runtime::Invalid::new("", e.to_string()))?;
+        }
+        self.validate(&entry.backend).map_err(|e| {
+            if e.key == "backend" {
+                runtime::Invalid::new("", e.to_string())
+            } else {
+                runtime::Invalid::new(e.key, format!("{} given; {}", e.value, e.accepted))
+            }
+        })
+    }
+}
+
 impl TactileParams {
     /// Checks the settings a backend uses.
     pub fn validate(&self, backend: &str) -> Result<(), SettingError> {

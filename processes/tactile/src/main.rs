@@ -33,7 +33,7 @@ fn setting(ctx: &ProcessCtx, e: impl std::fmt::Display) -> RuntimeError {
 }
 
 fn run(ctx: &ProcessCtx) -> Result<(), RuntimeError> {
-    let params: TactileParams = ctx.params()?;
+    let params: TactileParams = ctx.checked_params()?;
     let Release::Periodic(period) = ctx.spec.release else {
         return Err(setting(
             ctx,
@@ -41,9 +41,6 @@ fn run(ctx: &ProcessCtx) -> Result<(), RuntimeError> {
         ));
     };
     let period = check_period(period).map_err(|e| setting(ctx, e))?;
-    params
-        .validate(&ctx.spec.backend)
-        .map_err(|e| setting(ctx, e))?;
 
     let mut out: Output<TactileSample> = Output::new(&ctx.node, service::TACTILE_SAMPLE)?;
     let mut backend = match ctx.spec.backend.as_str() {

@@ -181,6 +181,15 @@ impl Default for VisionParams {
     }
 }
 
+impl runtime::Validate for VisionParams {
+    fn validate_params(&self, _entry: &runtime::ProcessSpec) -> Result<(), runtime::Invalid> {
+        self.validate().map_err(|e| match e {
+            VisionError::Param { key, message } => runtime::Invalid::new(key, message),
+            other => runtime::Invalid::new("", other.to_string()),
+        })
+    }
+}
+
 impl VisionParams {
     /// Checks ranges the types cannot; the error names the key and what is accepted.
     pub fn validate(&self) -> Result<(), VisionError> {

@@ -64,6 +64,27 @@ pub struct WorldParams {
     pub pull_pulses: Option<PullPulses>,
 }
 
+impl runtime::Validate for WorldParams {
+    /// The cell at the rate of the entry's period, and the objects it presents.
+    fn validate_params(&self, entry: &runtime::ProcessSpec) -> Result<(), runtime::Invalid> {
+        let runtime::Release::Periodic(period) = entry.release else {
+            return Err(runtime::Invalid::new(
+                "",
+                "a world process needs a period (its physics rate, e.g. \"1 ms\")",
+            ));
+        };
+        let physics_hz = (1.0 / period.as_secs_f64()).round() as u32;
+        self.config(physics_hz)
+            .map_err(|e| runtime::Invalid::new(e.key, e.message))?;
+        let library = self
+            .library()
+            .map_err(|e| runtime::Invalid::new("objects_file", e.to_string()))?;
+        self.sequence(&library)
+            .map_err(|e| runtime::Invalid::new(e.key, e.message))?;
+        Ok(())
+    }
+}
+
 fn default_publish_hz() -> f64 {
     1000.0
 }
