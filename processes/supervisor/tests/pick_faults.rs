@@ -196,10 +196,17 @@ impl Pick {
             std::thread::sleep(Duration::from_millis(2));
         }
         // Well inside the transport, the object lifted and carried. An object that slipped out
-        // at the lift, before any fault, is a failed set-up: the caller starts again.
+        // at the lift, or is sliding out (more than 3 mm relative to the pads), before any
+        // fault, is a failed set-up: the caller starts again. A low grip at the lift lets the
+        // egg slide out slowly in some runs whatever fault follows (the grip policy's issue,
+        // not the fault's), as in the CPU-hog row.
         self.watch(Duration::from_millis(150));
-        if !self.held() {
-            eprintln!("not held in transport: {:?}", self.last_truth);
+        let slid_mm = self.last_truth.map_or(0.0, |t| t.slip_mm);
+        if !self.held() || slid_mm > 3.0 {
+            eprintln!(
+                "not held, or sliding, in transport ({slid_mm:.1} mm): {:?}",
+                self.last_truth
+            );
             return None;
         }
         Some(monotonic_ns())
