@@ -245,13 +245,23 @@ fn run(
     };
     let path = path.as_path();
     let graph = Graph::load(path)?;
-    let cleaned = runtime::node::cleanup_dead_nodes(&graph.prefix)
-        .with_context(|| format!("cleaning stale shared memory of graph \"{}\"", graph.prefix))?;
-    if cleaned > 0 {
-        println!(
+    match runtime::node::cleanup_dead_nodes_within(&graph.prefix, supervisor::CLEANUP_LIMIT) {
+        runtime::node::Cleanup::Done(0) => {}
+        runtime::node::Cleanup::Done(cleaned) => println!(
             "removed the stale resources of {cleaned} dead node(s) of graph \"{}\"",
             graph.prefix
-        );
+        ),
+        runtime::node::Cleanup::Stuck => println!(
+            "the clean-up of graph \"{}\"'s dead nodes did not finish within {} s; going on without it",
+            graph.prefix,
+            supervisor::CLEANUP_LIMIT.as_secs()
+        ),
+        runtime::node::Cleanup::Failed => {
+            bail!(
+                "cannot clean the stale shared memory of graph \"{}\" (listing its iceoryx2 nodes failed)",
+                graph.prefix
+            )
+        }
     }
     println!(
         "graph \"{}\" ({}), prefix \"{}\": starting {} processes",

@@ -193,6 +193,68 @@ pub fn cleanup_dead_nodes(prefix: &str) -> Result<usize, RuntimeError> {
     Ok(cleaned)
 }
 
+/// What [`cleanup_dead_nodes_within`] achieved.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Cleanup {
+    /// Every dead node was visited; this many were cleaned (capped at 250).
+    Done(usize),
+    /// The clean-up did not finish within its limit and was killed.
+    Stuck,
+    /// The clean-up could not run (the fork failed, or listing the nodes failed).
+    Failed,
+}
+
+/// [`cleanup_dead_nodes`] with an upper bound on its time, for callers that must go on.
+///
+/// A SIGKILL in the middle of a service's creation or removal can leave a service's node
+/// list in a state that iceoryx2's stale-node clean-up spins on without end. The clean-up
+/// therefore runs in a forked child that is killed after `limit`. A killed cleaner leaves
+/// the dead node marked "a cleaner crashed during clean-up", which every later clean-up (the
+/// ones iceoryx2 runs when a node is created or dropped included) skips at once, so the graph
+/// starts; the stale resources of that one node stay until the files are removed.
+pub fn cleanup_dead_nodes_within(prefix: &str, limit: std::time::Duration) -> Cleanup {
+    use std::time::Instant;
+    // SAFETY: the child only runs the clean-up and leaves with `_exit`, never returning into
+    // the parent's code; the parent waits for it below.
+    let pid = unsafe { libc::fork() };
+    if pid < 0 {
+        return Cleanup::Failed;
+    }
+    if pid == 0 {
+        let code = match cleanup_dead_nodes(prefix) {
+            Ok(n) => n.min(250) as i32,
+            Err(_) => 255,
+        };
+        // SAFETY: `_exit` ends the child without running the parent's destructors or atexit
+        // handlers.
+        unsafe { libc::_exit(code) };
+    }
+    let until = Instant::now() + limit;
+    loop {
+        let mut status = 0;
+        // SAFETY: `pid` is this process's own child; `status` is a valid out-pointer.
+        let r = unsafe { libc::waitpid(pid, &mut status, libc::WNOHANG) };
+        if r == pid {
+            return match libc::WIFEXITED(status).then(|| libc::WEXITSTATUS(status)) {
+                Some(255) | None => Cleanup::Failed,
+                Some(n) => Cleanup::Done(n as usize),
+            };
+        }
+        if r < 0 {
+            return Cleanup::Failed;
+        }
+        if Instant::now() >= until {
+            // SAFETY: as above; the child is reaped right after the kill.
+            unsafe {
+                libc::kill(pid, libc::SIGKILL);
+                libc::waitpid(pid, &mut status, 0);
+            }
+            return Cleanup::Stuck;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+}
+
 /// Removes the graph's services whose creation never finished (the creator was killed
 /// half-way) and that are older than `min_age`; returns how many were removed.
 ///
@@ -259,4 +321,50 @@ pub fn creation_timeout(prefix: &str) -> std::time::Duration {
     graph_config(prefix).map_or(std::time::Duration::from_secs(1), |c| {
         c.global.creation_timeout
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A process killed with its node open leaves a dead node; the bounded clean-up removes it
+    /// and a second one finds nothing left.
+    #[test]
+    fn the_bounded_cleanup_removes_a_killed_processs_node() {
+        let prefix = format!("t_cleanup_{}", std::process::id());
+        // SAFETY: the child opens a node and stops itself with SIGKILL; it never returns.
+        let pid = unsafe { libc::fork() };
+        assert!(pid >= 0);
+        if pid == 0 {
+            let node = Node::open(&prefix, "doomed", 0);
+            // SAFETY: ends the child at once, as a kill would, with its node open.
+            unsafe {
+                if node.is_err() {
+                    libc::_exit(3);
+                }
+                libc::kill(libc::getpid(), libc::SIGKILL);
+                libc::_exit(4);
+            }
+        }
+        let mut status = 0;
+        // SAFETY: `pid` is this test's own child.
+        assert_eq!(unsafe { libc::waitpid(pid, &mut status, 0) }, pid);
+        assert!(
+            libc::WIFSIGNALED(status),
+            "the child could not open its node"
+        );
+        let limit = std::time::Duration::from_secs(30);
+        assert_eq!(cleanup_dead_nodes_within(&prefix, limit), Cleanup::Done(1));
+        assert_eq!(cleanup_dead_nodes_within(&prefix, limit), Cleanup::Done(0));
+        assert!(list_nodes(&prefix).unwrap().is_empty());
+        // The graph-wide management segment the child's node created stays with the prefix.
+        for f in std::fs::read_dir("/dev/shm").unwrap().flatten() {
+            if f.file_name()
+                .to_string_lossy()
+                .starts_with(&format!("dg_{prefix}_"))
+            {
+                let _ = std::fs::remove_file(f.path());
+            }
+        }
+    }
 }

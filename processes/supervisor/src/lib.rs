@@ -26,4 +26,4 @@ pub mod supervisor;
 
 pub use clock::{Clock, FakeClock, SystemClock};
 pub use plan::{Plan, Role, Settings};
-pub use supervisor::{Action, Observation, Supervisor};
+pub use supervisor::{Action, CLEANUP_LIMIT, Observation, Supervisor};

@@ -25,7 +25,7 @@ use runtime::{Output, spawn};
 use shm_types::service;
 use shm_types::{BudgetViolation, SafetyOrder};
 use supervisor::clock::compact_utc;
-use supervisor::{Action, Clock, Observation, Plan, Supervisor, SystemClock};
+use supervisor::{Action, CLEANUP_LIMIT, Clock, Observation, Plan, Supervisor, SystemClock};
 
 /// Exit status: the graph's configuration is wrong.
 const EXIT_CONFIG: u8 = 2;
@@ -172,8 +172,7 @@ fn run(args: &Args) -> Result<ExitCode> {
             first.push(Observation::Adopted { process: i, pid });
         }
     }
-    let cleaned = runtime::node::cleanup_dead_nodes(&plan.prefix)?;
-    first.push(Observation::Cleaned { nodes: cleaned });
+    first.push(cleanup(&plan.prefix));
     // Services left unfinished by a process killed while creating them (older than iceoryx2's
     // creation timeout; younger ones are removed by the first open that waits them out).
     let creation_timeout = runtime::node::creation_timeout(&plan.prefix);
@@ -345,9 +344,8 @@ fn run(args: &Args) -> Result<ExitCode> {
                     }
                 }
                 Action::CleanupStale => {
-                    let nodes = runtime::node::cleanup_dead_nodes(&plan.prefix).unwrap_or(0);
+                    obs.push(cleanup(&plan.prefix));
                     runtime::node::remove_unfinished_services(&plan.prefix, creation_timeout);
-                    obs.push(Observation::Cleaned { nodes });
                 }
                 Action::Kill { pid, .. } => {
                     spawn::signal(pid, libc::SIGKILL);
@@ -485,4 +483,23 @@ fn insecure_files(prefix: &str, fix: bool) -> Result<Vec<String>> {
         }
     }
     Ok(bad)
+}
+
+/// The clean-up of the graph's dead nodes, bounded by [`CLEANUP_LIMIT`].
+fn cleanup(prefix: &str) -> Observation {
+    use runtime::node::Cleanup;
+    match runtime::node::cleanup_dead_nodes_within(prefix, CLEANUP_LIMIT) {
+        Cleanup::Done(nodes) => Observation::Cleaned {
+            nodes,
+            stuck: false,
+        },
+        Cleanup::Failed => Observation::Cleaned {
+            nodes: 0,
+            stuck: false,
+        },
+        Cleanup::Stuck => Observation::Cleaned {
+            nodes: 0,
+            stuck: true,
+        },
+    }
 }

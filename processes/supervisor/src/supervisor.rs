@@ -25,6 +25,9 @@ const RING: usize = 4096;
 /// Warnings of one chain or process are logged at most this often; the rest are counted.
 const LOG_EVERY_NS: u64 = 1_000 * MS;
 
+/// How long the supervisor lets the clean-up of dead nodes run before it goes on without it.
+pub const CLEANUP_LIMIT: std::time::Duration = std::time::Duration::from_secs(5);
+
 /// What the wiring saw since the last step.
 #[derive(Debug, Clone)]
 pub enum Observation {
@@ -93,6 +96,9 @@ pub enum Observation {
     Cleaned {
         /// Nodes cleaned.
         nodes: usize,
+        /// The clean-up did not finish within its limit and was killed (see
+        /// [`runtime::node::cleanup_dead_nodes_within`]).
+        stuck: bool,
     },
     /// SIGINT, SIGTERM or the run's duration: stop the graph.
     Shutdown {
@@ -440,8 +446,22 @@ impl Supervisor {
                 self.procs[*process].threads = threads.clone();
             }
             Observation::Nodes(nodes) => self.nodes(nodes, now, wall),
-            Observation::Cleaned { nodes } => {
-                if *nodes > 0 {
+            Observation::Cleaned { nodes, stuck } => {
+                if *stuck {
+                    self.log(
+                        EventKind::Fault,
+                        "stale_resources",
+                        None,
+                        format!(
+                            "the clean-up of dead nodes did not finish within {} s and was stopped; a dead node's resources stay (remove the graph's files under /dev/shm and /tmp/iceoryx2 when it is stopped)",
+                            CLEANUP_LIMIT.as_secs()
+                        ),
+                        now,
+                        now,
+                        wall,
+                        String::new(),
+                    );
+                } else if *nodes > 0 {
                     self.log(
                         EventKind::Info,
                         "stale_resources",

@@ -283,7 +283,13 @@ fn sigkill_during_startup_50_times_then_a_clean_start() {
         kill_prefix(&cell.prefix);
     }
     let mut sup = cell.supervisor(&g, "clean", &[]);
-    let status = wait_for(&mut sup, Duration::from_secs(30)).expect("supervisor ended");
+    let status = wait_for(&mut sup, Duration::from_secs(30)).unwrap_or_else(|| {
+        let _ = sup.kill();
+        panic!(
+            "the clean start did not end within 30 s: {}",
+            cell.stderr("clean")
+        )
+    });
     assert!(status.success(), "{}", cell.stderr("clean"));
     let s = cell.summary("clean");
     assert!(s["chains"][0]["count"].as_u64().unwrap() >= 25, "{s}");

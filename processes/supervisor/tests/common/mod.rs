@@ -220,18 +220,14 @@ impl Drop for Cell {
         kill_prefix(&self.prefix);
         // Everything of the prefix is dead: what a kill left half-created goes first.
         runtime::node::remove_unfinished_services(&self.prefix, Duration::ZERO);
-        // A SIGKILL in the middle of a service's removal can leave a dynamic config that
-        // iceoryx2's stale-node cleanup waits for without end (seen once in 50 kills during
-        // start-up): the cleanup gets 10 s in a thread of its own, then the test goes on.
-        let prefix = self.prefix.clone();
-        let (tx, rx) = std::sync::mpsc::channel();
-        std::thread::spawn(move || {
-            let _ = runtime::node::cleanup_dead_nodes(&prefix);
-            let _ = tx.send(());
-        });
-        if rx.recv_timeout(Duration::from_secs(10)).is_err() {
+        // A SIGKILL in the middle of a service's removal can leave a service that iceoryx2's
+        // stale-node clean-up spins on without end (seen once in 50 kills during start-up):
+        // the clean-up is bounded, as the supervisor's is.
+        if runtime::node::cleanup_dead_nodes_within(&self.prefix, Duration::from_secs(10))
+            == runtime::node::Cleanup::Stuck
+        {
             eprintln!(
-                "cleaning the dead nodes of prefix {} did not finish within 10 s (a service left half-removed by a kill); left to the end of the test binary",
+                "cleaning the dead nodes of prefix {} did not finish within 10 s (a service left half-removed by a kill)",
                 self.prefix
             );
         }
