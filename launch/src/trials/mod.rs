@@ -75,7 +75,7 @@ pub fn command(args: &TrialsArgs) -> Result<ExitCode> {
                 seed: args.seed,
                 ..paper001::Paper001Options::default()
             })?;
-            for p in report.write(std::path::Path::new("."))? {
+            for p in report.write(&args.out)? {
                 println!("wrote {}", p.display());
             }
             Ok(ExitCode::SUCCESS)
@@ -86,7 +86,7 @@ pub fn command(args: &TrialsArgs) -> Result<ExitCode> {
                 ..paper002::Paper002Options::new(graph)
             })?;
             print!("{}", report.markdown());
-            for p in report.write(std::path::Path::new("."))? {
+            for p in report.write(&args.out)? {
                 println!("wrote {}", p.display());
             }
             Ok(ExitCode::SUCCESS)

@@ -741,11 +741,14 @@ impl Report {
         s
     }
 
-    /// Writes the Markdown, the JSON and the plots under `root` (the repository).
-    pub fn write(&self, root: &Path) -> Result<Vec<PathBuf>> {
-        let results = root.join("docs/results");
-        let img = root.join("docs/img");
-        std::fs::create_dir_all(&results)
+    /// Writes the Markdown and the JSON into `results`, and the plots into `results/../img`,
+    /// where the Markdown's links point.
+    pub fn write(&self, results: &Path) -> Result<Vec<PathBuf>> {
+        let img = match results.parent() {
+            Some(parent) if !parent.as_os_str().is_empty() => parent.join("img"),
+            _ => results.join("..").join("img"),
+        };
+        std::fs::create_dir_all(results)
             .with_context(|| format!("creating {}", results.display()))?;
         std::fs::create_dir_all(&img).with_context(|| format!("creating {}", img.display()))?;
         let md = results.join("paper-001.md");

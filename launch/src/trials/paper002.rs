@@ -826,10 +826,9 @@ impl Report {
         )
     }
 
-    /// Writes the Markdown and the JSON under `root/docs/results`.
-    pub fn write(&self, root: &Path) -> Result<Vec<PathBuf>> {
-        let results = root.join("docs/results");
-        std::fs::create_dir_all(&results)
+    /// Writes the Markdown, the JSON and the Fig. 5 plot into `results`.
+    pub fn write(&self, results: &Path) -> Result<Vec<PathBuf>> {
+        std::fs::create_dir_all(results)
             .with_context(|| format!("creating {}", results.display()))?;
         let md = results.join("paper-002.md");
         std::fs::write(&md, self.markdown())
