@@ -206,9 +206,10 @@ pub enum Cleanup {
 
 /// [`cleanup_dead_nodes`] with an upper bound on its time, for callers that must go on.
 ///
-/// A SIGKILL in the middle of a service's creation or removal can leave a service's node
-/// list in a state that iceoryx2's stale-node clean-up spins on without end. The clean-up
-/// therefore runs in a forked child that is killed after `limit`. A killed cleaner leaves
+/// A SIGKILL in the middle of a service's creation can leave what iceoryx2's stale-node
+/// clean-up waits on without end (an empty segment, which [`remove_empty_segments`] removes,
+/// is the case seen; callers remove those first). The clean-up therefore also runs in a
+/// forked child that is killed after `limit`. A killed cleaner leaves
 /// the dead node marked "a cleaner crashed during clean-up", which every later clean-up (the
 /// ones iceoryx2 runs when a node is created or dropped included) skips at once, so the graph
 /// starts; the stale resources of that one node stay until the files are removed.
@@ -270,12 +271,12 @@ pub fn remove_unfinished_services(prefix: &str, min_age: std::time::Duration) ->
     let Ok(config) = graph_config(prefix) else {
         return 0;
     };
+    let mut removed = remove_empty_segments(prefix, min_age);
     let services = PathBuf::from(config.global.root_path().to_string()).join("services");
     let name_prefix = format!("dg_{prefix}_");
     let Ok(entries) = std::fs::read_dir(&services) else {
-        return 0;
+        return removed;
     };
-    let mut removed = 0;
     for e in entries.flatten() {
         let name = e.file_name().to_string_lossy().to_string();
         let Some(hash) = name
@@ -315,6 +316,43 @@ pub fn remove_unfinished_services(prefix: &str, min_age: std::time::Duration) ->
     removed
 }
 
+/// Removes the graph's shared-memory segments of size zero older than `min_age`; returns how
+/// many were removed.
+///
+/// A process killed between creating a segment and sizing it leaves an empty, write-only
+/// file. iceoryx2 (0.10) waits for such a segment to be mapped without any time limit: every
+/// later open of the service, and the dead-node clean-up that iceoryx2 runs whenever a node is
+/// created, would hang on it. A live creator sizes its segment at once, so an empty one older
+/// than a moment is a leftover; where nothing of the graph runs, any empty one is.
+pub fn remove_empty_segments(prefix: &str, min_age: std::time::Duration) -> usize {
+    let name_prefix = format!("dg_{prefix}_");
+    let Ok(entries) = std::fs::read_dir("/dev/shm") else {
+        return 0;
+    };
+    let mut removed = 0;
+    for e in entries.flatten() {
+        if !e.file_name().to_string_lossy().starts_with(&name_prefix) {
+            continue;
+        }
+        let Ok(meta) = e.metadata() else { continue };
+        let old = meta
+            .modified()
+            .ok()
+            .and_then(|m| m.elapsed().ok())
+            .is_some_and(|age| age >= min_age);
+        if meta.is_file() && meta.len() == 0 && old {
+            tracing::warn!(
+                "removing the empty shared-memory segment {} (its creator was killed)",
+                e.path().display()
+            );
+            if std::fs::remove_file(e.path()).is_ok() {
+                removed += 1;
+            }
+        }
+    }
+    removed
+}
+
 /// iceoryx2's creation timeout in the graph's configuration: how long an open waits for a
 /// service that is being created before it fails with `HangsInCreation`.
 pub fn creation_timeout(prefix: &str) -> std::time::Duration {
@@ -326,6 +364,29 @@ pub fn creation_timeout(prefix: &str) -> std::time::Duration {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn only_the_graphs_empty_segments_older_than_the_limit_are_removed() {
+        let prefix = format!("t_empty_{}", std::process::id());
+        let empty = format!("/dev/shm/dg_{prefix}_abc.dynamic");
+        let full = format!("/dev/shm/dg_{prefix}_def.dynamic");
+        let other = format!("/dev/shm/dg_{prefix}x_abc.dynamic");
+        std::fs::write(&empty, b"").unwrap();
+        std::fs::write(&full, b"data").unwrap();
+        std::fs::write(&other, b"").unwrap();
+        let hour = std::time::Duration::from_secs(3600);
+        assert_eq!(remove_empty_segments(&prefix, hour), 0);
+        assert_eq!(remove_empty_segments(&prefix, std::time::Duration::ZERO), 1);
+        assert!(!std::path::Path::new(&empty).exists());
+        assert!(std::path::Path::new(&full).exists());
+        assert!(
+            std::path::Path::new(&other).exists(),
+            "another graph's file"
+        );
+        for f in [full, other] {
+            std::fs::remove_file(f).unwrap();
+        }
+    }
 
     /// A process killed with its node open leaves a dead node; the bounded clean-up removes it
     /// and a second one finds nothing left.

@@ -172,6 +172,9 @@ fn run(args: &Args) -> Result<ExitCode> {
             first.push(Observation::Adopted { process: i, pid });
         }
     }
+    // Nothing of the graph runs: an empty segment is a killed creator's, and would hang the
+    // clean-up below and this process's own node (see `remove_empty_segments`).
+    runtime::node::remove_empty_segments(&plan.prefix, Duration::ZERO);
     first.push(cleanup(&plan.prefix));
     // Services left unfinished by a process killed while creating them (older than iceoryx2's
     // creation timeout; younger ones are removed by the first open that waits them out).
@@ -344,6 +347,9 @@ fn run(args: &Args) -> Result<ExitCode> {
                     }
                 }
                 Action::CleanupStale => {
+                    // The dead process's empty segments first: the clean-up and the
+                    // restarted process's opens would wait on them without end.
+                    runtime::node::remove_empty_segments(&plan.prefix, Duration::ZERO);
                     obs.push(cleanup(&plan.prefix));
                     runtime::node::remove_unfinished_services(&plan.prefix, creation_timeout);
                 }

@@ -3,9 +3,10 @@
 
 mod common;
 
+use std::process::Command;
 use std::time::{Duration, Instant};
 
-use common::{Cell, alive, kill_prefix, signal, smoke, wait_for};
+use common::{Cell, alive, kill_prefix, pids_with_prefix, signal, smoke, wait_for};
 use runtime::{Input, Node};
 use shm_types::{BudgetViolation, SafetyOrder, SafetyOrderKind, ViolationKind, service};
 
@@ -284,9 +285,25 @@ fn sigkill_during_startup_50_times_then_a_clean_start() {
     }
     let mut sup = cell.supervisor(&g, "clean", &[]);
     let status = wait_for(&mut sup, Duration::from_secs(30)).unwrap_or_else(|| {
+        // Where it hangs: its threads' stacks (when gdb is there), its events, its children.
+        let stacks = Command::new("gdb")
+            .args(["-batch", "-p", &sup.id().to_string(), "-ex", "thread apply all bt 30"])
+            .output()
+            .map(|o| String::from_utf8_lossy(&o.stdout).to_string())
+            .unwrap_or_else(|e| format!("(no gdb: {e})"));
+        let events = std::fs::read_to_string(cell.path("clean").join("events.jsonl"))
+            .unwrap_or_default();
+        let children: Vec<String> = pids_with_prefix(&cell.prefix)
+            .iter()
+            .map(|p| {
+                std::fs::read_to_string(format!("/proc/{p}/cmdline"))
+                    .unwrap_or_default()
+                    .replace('\0', " ")
+            })
+            .collect();
         let _ = sup.kill();
         panic!(
-            "the clean start did not end within 30 s: {}",
+            "the clean start did not end within 30 s\nstderr: {}\nevents: {events}\nprocesses: {children:?}\nstacks:\n{stacks}",
             cell.stderr("clean")
         )
     });

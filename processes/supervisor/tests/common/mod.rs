@@ -220,9 +220,9 @@ impl Drop for Cell {
         kill_prefix(&self.prefix);
         // Everything of the prefix is dead: what a kill left half-created goes first.
         runtime::node::remove_unfinished_services(&self.prefix, Duration::ZERO);
-        // A SIGKILL in the middle of a service's removal can leave a service that iceoryx2's
-        // stale-node clean-up spins on without end (seen once in 50 kills during start-up):
-        // the clean-up is bounded, as the supervisor's is.
+        // A SIGKILL in the middle of a service's creation can leave an empty segment that
+        // iceoryx2's stale-node clean-up waits on without end (removed above); the clean-up is
+        // bounded all the same, as the supervisor's is.
         if runtime::node::cleanup_dead_nodes_within(&self.prefix, Duration::from_secs(10))
             == runtime::node::Cleanup::Stuck
         {
