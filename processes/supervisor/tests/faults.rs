@@ -383,7 +383,7 @@ fn a_rogue_second_publisher_is_refused_and_a_squatter_stops_the_supervisor() {
     );
     let mut sup = cell.supervisor(&g, "run", &[]);
     cell.pid_of("run", "producer");
-    let out = std::process::Command::new(rogue)
+    let out = Command::new(rogue)
         .args([
             "--prefix",
             &cell.prefix,
@@ -415,7 +415,7 @@ fn a_rogue_second_publisher_is_refused_and_a_squatter_stops_the_supervisor() {
 
     // Under another prefix, a rogue creates the order service first admitting 4 publishers.
     let squat = Cell::new("squat", LIMIT);
-    let mut squatter = std::process::Command::new(rogue)
+    let mut squatter = Command::new(rogue)
         .args([
             "--prefix",
             &squat.prefix,
