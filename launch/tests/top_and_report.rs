@@ -52,6 +52,8 @@ fn top_attached_to_the_smoke_graph_shows_its_processes_rates_and_chain() {
         .output()
         .unwrap();
     let status = run.wait().unwrap();
+    // The graph has ended: what iceoryx2 keeps of its prefix goes.
+    runtime::node::remove_graph_files(&prefix);
     let screen = String::from_utf8_lossy(&out.stdout).to_string();
     assert!(
         out.status.success(),
@@ -121,6 +123,7 @@ fn report_of_a_one_pick_run_has_its_plots_and_numbers() {
         .env("DEFTGRIP_PREFIX", format!("rep_{}", std::process::id()))
         .output()
         .unwrap();
+    runtime::node::remove_graph_files(&format!("rep_{}", std::process::id()));
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(
         out.status.success(),

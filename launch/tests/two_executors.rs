@@ -76,14 +76,7 @@ struct ShmGuard(String);
 
 impl Drop for ShmGuard {
     fn drop(&mut self) {
-        let start = format!("dg_{}_", self.0);
-        if let Ok(entries) = std::fs::read_dir("/dev/shm") {
-            for e in entries.flatten() {
-                if e.file_name().to_string_lossy().starts_with(&start) {
-                    let _ = std::fs::remove_file(e.path());
-                }
-            }
-        }
+        runtime::node::remove_graph_files(&self.0);
     }
 }
 

@@ -23,8 +23,9 @@ fn bin(name: &str) -> PathBuf {
     path
 }
 
-/// Kills what it holds when dropped, so a failing test leaves no process behind.
-struct Reaper(Vec<Child>);
+/// Kills what it holds when dropped, then removes the graph's shared memory, so a failing test
+/// leaves no process and no file behind.
+struct Reaper(Vec<Child>, String);
 
 impl Drop for Reaper {
     fn drop(&mut self) {
@@ -32,6 +33,7 @@ impl Drop for Reaper {
             let _ = c.kill();
             let _ = c.wait();
         }
+        runtime::node::remove_graph_files(&self.1);
     }
 }
 
@@ -87,7 +89,7 @@ flush_ms = 100
         ),
     )
     .unwrap();
-    let mut procs = Reaper(Vec::new());
+    let mut procs = Reaper(Vec::new(), prefix.clone());
     procs.0.push(spawn(
         &graph,
         "producer",

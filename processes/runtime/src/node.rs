@@ -287,11 +287,7 @@ pub fn remove_unfinished_services(prefix: &str, min_age: std::time::Duration) ->
             continue;
         };
         let Ok(meta) = e.metadata() else { continue };
-        let old = meta
-            .modified()
-            .ok()
-            .and_then(|m| m.elapsed().ok())
-            .is_some_and(|age| age >= min_age);
+        let old = older_than(&meta, min_age);
         if meta.mode() & 0o200 == 0 || !old {
             continue;
         }
@@ -316,6 +312,14 @@ pub fn remove_unfinished_services(prefix: &str, min_age: std::time::Duration) ->
     removed
 }
 
+/// Whether the file of `meta` was last modified `min_age` or more ago.
+fn older_than(meta: &std::fs::Metadata, min_age: std::time::Duration) -> bool {
+    meta.modified()
+        .ok()
+        .and_then(|m| m.elapsed().ok())
+        .is_some_and(|age| age >= min_age)
+}
+
 /// Removes the graph's shared-memory segments of size zero older than `min_age`; returns how
 /// many were removed.
 ///
@@ -335,11 +339,7 @@ pub fn remove_empty_segments(prefix: &str, min_age: std::time::Duration) -> usiz
             continue;
         }
         let Ok(meta) = e.metadata() else { continue };
-        let old = meta
-            .modified()
-            .ok()
-            .and_then(|m| m.elapsed().ok())
-            .is_some_and(|age| age >= min_age);
+        let old = older_than(&meta, min_age);
         if meta.is_file() && meta.len() == 0 && old {
             tracing::warn!(
                 "removing the empty shared-memory segment {} (its creator was killed)",
@@ -347,6 +347,38 @@ pub fn remove_empty_segments(prefix: &str, min_age: std::time::Duration) -> usiz
             );
             if std::fs::remove_file(e.path()).is_ok() {
                 removed += 1;
+            }
+        }
+    }
+    removed
+}
+
+/// Removes every file of graph `prefix` from `/dev/shm` and from iceoryx2's folder (its
+/// services and its nodes' tags), for a graph of which nothing runs any more: the end of a
+/// test. iceoryx2 itself keeps the node counter of a prefix (`….global_mgmt`) after the last
+/// node, and a killed process's resources until a clean-up. Returns how many were removed.
+pub fn remove_graph_files(prefix: &str) -> usize {
+    use std::path::{Path, PathBuf};
+    let name_prefix = format!("dg_{prefix}_");
+    let remove_in = |dir: &Path| -> usize {
+        let Ok(entries) = std::fs::read_dir(dir) else {
+            return 0;
+        };
+        entries
+            .flatten()
+            .filter(|e| e.file_name().to_string_lossy().starts_with(&name_prefix))
+            .filter(|e| std::fs::remove_file(e.path()).is_ok())
+            .count()
+    };
+    let mut removed = remove_in(Path::new("/dev/shm"));
+    if let Ok(config) = graph_config(prefix) {
+        let root = PathBuf::from(config.global.root_path().to_string());
+        removed += remove_in(&root.join("services"));
+        if let Ok(nodes) = std::fs::read_dir(root.join("nodes")) {
+            for node in nodes.flatten() {
+                removed += remove_in(&node.path());
+                // Only a node folder left empty goes (another graph's stays).
+                let _ = std::fs::remove_dir(node.path());
             }
         }
     }

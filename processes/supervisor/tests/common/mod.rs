@@ -232,6 +232,9 @@ impl Drop for Cell {
             );
         }
         runtime::node::remove_unfinished_services(&self.prefix, Duration::ZERO);
+        // What iceoryx2 keeps of a prefix after its last node (its node counter), and whatever
+        // a kill left that the clean-up could not take.
+        runtime::node::remove_graph_files(&self.prefix);
     }
 }
 
