@@ -1,25 +1,30 @@
 //! The whole control loop of the simulated cell in one process, lock-stepped on a virtual clock
-//! (DESIGN §1 (b)): the same `step` code the realtime processes run, wired by direct calls
-//! instead of iceoryx2, with the graph's latencies added as virtual delays.
+//! (DESIGN §1 (b)): the same `step` code the realtime processes run, with the graph's
+//! latencies added as virtual delays. Tactile, slip, grasp, actuator and arm run through the
+//! process contract ([`runtime::contract::Process`]) exactly as the realtime executor runs
+//! them, with a [`Mailbox`] for inbox and [`Sent`] for outbox; world, camera and vision are
+//! still called directly.
 //!
 //! One millisecond of virtual time per loop turn:
 //!
 //! - **world** — [`World::advance`] at its physics rate (1 kHz by default);
-//! - **tactile** — every 10 ms (100 Hz, paper 001 §IV-A) a [`TactileSample`] from
-//!   [`World::tactile`] into [`slip::Regulator::step`]; its [`SlipState`] reaches the grasp
-//!   machine one hop later;
+//! - **tactile** — every 10 ms (100 Hz, paper 001 §IV-A) the [`Tactile`] process takes the
+//!   newest [`World::tactile`] forces and sends its `tactile/sample` to the [`Slip`] process;
+//!   its `slip/state` reaches the grasp machine one hop later;
 //! - **camera and vision** — at the configured frame rate the scene is rendered with
 //!   [`world::render::render`] into one reused buffer and handed to [`vision::Vision::step`]
 //!   one frame period after capture (the vision process needs up to a frame to process a frame,
 //!   so its events are one frame old when the grasp sees them);
-//! - **grasp** — [`grasp::GraspMachine::step`] on every input and on a 100 Hz tick; its grip
+//! - **grasp** — the [`Grasp`] process on every input and on a 100 Hz tick; its grip
 //!   commands go to the actuator, its arm commands to the world's arm and its phase events to
 //!   slip and vision, each one hop later; a grip command caused by a vision slip tells vision
 //!   to re-reference (§III-E of paper 000);
-//! - **actuator** — the [`actuator::safety::SafetyLayer`] steps on every command and on its
-//!   10 ms servo cycle, between the grasp machine and [`World::apply_grip`]; what it applied
-//!   goes back to the grasp machine as an [`ActuatorState`];
-//! - **arm** — [`World::apply_arm`], and the [`ArmState`] to the grasp machine at 100 Hz.
+//! - **actuator** — the [`Actuator`] process (its safety layer) steps on every command and on
+//!   its 10 ms servo cycle, between the grasp machine and [`World::apply_grip`]; what it
+//!   applied goes back to the grasp machine as an [`ActuatorState`];
+//! - **arm** — the [`Arm`] process: each command it passes moves the world's arm
+//!   ([`World::apply_arm`]); at its period the world's [`ArmState`] becomes the grasp
+//!   machine's `arm/state`.
 //!
 //! The grasp process publishes a grip command on each transition; like the grasp process's
 //! wiring, the cell re-sends the last one at the grasp period so that the actuator's command
@@ -33,16 +38,21 @@ use bytemuck::Zeroable;
 use runtime::graph::{Graph, ProcessSpec, Release};
 use shm_types::{
     ArmCommand, ArmState, CommandCause, FrameHeader, GripCommand, Phase, PhaseEvent, PixelFormat,
-    SlipState, Stamp, TactileSample, WorldTruth, service,
+    Stamp, TactileSample, WorldTruth, service,
 };
 
 use actuator::ActuatorParams;
-use actuator::backend::sim::SimHand;
-use actuator::safety::{SafetyConfig, SafetyLayer};
+use actuator::process::Actuator;
+use arm::process::{Arm, ArmParams};
 use camera::CameraParams;
-use grasp::{GraspMachine, GraspParams, Input, Outputs, Sensing};
-use slip::{Regulator, SlipParams};
+use grasp::process::Grasp;
+use grasp::{GraspParams, Input, Sensing};
+use runtime::contract::{Mailbox, Process, Sent, Wake};
+use shm_types::{AnyMessage, Message};
+use slip::SlipParams;
+use slip::process::Slip;
 use tactile::TactileParams;
+use tactile::process::Tactile;
 use vision::approach::ApproachWatch;
 use vision::collision::CollisionParams;
 use vision::{Vision, VisionParams};
@@ -97,6 +107,21 @@ pub struct Names {
     pub arm: String,
 }
 
+/// The graph entries the cell runs through [`runtime::contract::Process`].
+#[derive(Debug, Clone)]
+pub struct Entries {
+    /// The slip entry.
+    pub slip: ProcessSpec,
+    /// The grasp entry.
+    pub grasp: ProcessSpec,
+    /// The arm entry.
+    pub arm: ProcessSpec,
+    /// The tactile entry.
+    pub tactile: ProcessSpec,
+    /// The actuator entry.
+    pub actuator: ProcessSpec,
+}
+
 /// Everything one virtual pick needs, read from a graph file by [`CellConfig::from_graph`]:
 /// every params struct is deserialised from the graph's `[process.params]` tables with the
 /// same types the realtime processes use, every period is the graph's. Only what a trial
@@ -114,16 +139,22 @@ pub struct CellConfig {
     pub camera: CameraParams,
     /// Paper 000's vision (the vision entry's params).
     pub vision: VisionParams,
+    /// The sampler (the tactile entry's params).
+    pub tactile: TactileParams,
     /// Paper 001's regulator (the slip entry's params).
     pub slip: SlipParams,
     /// The phase machine (the grasp entry's params; one pick).
     pub grasp: GraspParams,
-    /// The actuator's safety layer (the actuator entry's `params.safety`).
-    pub safety: SafetyConfig,
+    /// The actuator entry's params (its safety layer and servo cycle).
+    pub actuator: ActuatorParams,
+    /// The arm entry's params.
+    pub arm: ArmParams,
     /// The entries' periods.
     pub periods: Periods,
     /// Entry names, for the delay model.
     pub names: Names,
+    /// The entries stepped through the process contract, as the realtime executor runs them.
+    pub entries: Entries,
     /// The hop delays measured on the realtime graph (`<graph>.delays.toml`); `None`: every
     /// hop takes [`UNMEASURED_HOP_NS`] and vision one frame period.
     pub delays: Option<DelayModel>,
@@ -241,6 +272,7 @@ impl CellConfig {
         let act: ActuatorParams = checked(graph, a)?;
 
         let arm = entry(graph, "arm")?;
+        let arm_params: ArmParams = checked(graph, arm)?;
         let periods = Periods {
             physics_ns,
             tactile_ns,
@@ -268,9 +300,11 @@ impl CellConfig {
             world,
             camera,
             vision,
+            tactile,
             slip,
             grasp,
-            safety: act.safety,
+            actuator: act,
+            arm: arm_params,
             periods,
             names: Names {
                 camera: c.name.clone(),
@@ -280,6 +314,13 @@ impl CellConfig {
                 grasp: g.name.clone(),
                 actuator: a.name.clone(),
                 arm: arm.name.clone(),
+            },
+            entries: Entries {
+                slip: s.clone(),
+                grasp: g.clone(),
+                arm: arm.clone(),
+                tactile: t.clone(),
+                actuator: a.clone(),
             },
             delays: DelayModel::beside(graph)?,
             timeout_ns: PICK_TIMEOUT_NS,
@@ -416,9 +457,18 @@ pub struct Cell {
     vision: Option<Vision>,
     /// Paper 002's collision watch (when `vision.collision_every` > 0).
     watch: Option<ApproachWatch>,
-    slip: Regulator,
-    grasp: GraspMachine,
-    safety: SafetyLayer,
+    slip: Slip,
+    grasp: Grasp,
+    arm: Arm,
+    arm_inbox: Mailbox,
+    tactile: Tactile,
+    tactile_inbox: Mailbox,
+    /// What waits for the slip and grasp processes; what the last contract step sent.
+    slip_inbox: Mailbox,
+    grasp_inbox: Mailbox,
+    sent: Sent,
+    actuator: Actuator,
+    actuator_inbox: Mailbox,
     delays: Sampler,
     frame: Vec<u8>,
     packed: Vec<u8>,
@@ -429,7 +479,6 @@ pub struct Cell {
     /// Due time of the last message put on each lane.
     lane_due_ns: [u64; LANES],
     last_grip: Option<GripCommand>,
-    tactile_seq: u64,
     frame_seq: u64,
     trace: Option<Vec<FrameTrace>>,
     stop_index: Option<u32>,
@@ -487,9 +536,21 @@ impl Cell {
             world: World::new(&cfg.world, &cfg.object),
             vision,
             watch,
-            slip: Regulator::new(&cfg.slip).context("slip params")?,
-            grasp: GraspMachine::new(&cfg.grasp),
-            safety: SafetyLayer::new(cfg.safety).context("safety config")?,
+            slip: Slip::new(&cfg.slip, &cfg.entries.slip)
+                .map_err(|e| anyhow!("slip params: {e}"))?,
+            grasp: Grasp::new(&cfg.grasp, &cfg.entries.grasp)
+                .map_err(|e| anyhow!("grasp params: {e}"))?,
+            arm: Arm::new(&cfg.arm, &cfg.entries.arm).map_err(|e| anyhow!("arm: {e}"))?,
+            arm_inbox: Mailbox::with_capacity(8),
+            tactile: Tactile::new(&cfg.tactile, &cfg.entries.tactile)
+                .map_err(|e| anyhow!("tactile: {e}"))?,
+            tactile_inbox: Mailbox::with_capacity(4),
+            slip_inbox: Mailbox::with_capacity(8),
+            grasp_inbox: Mailbox::with_capacity(16),
+            sent: Sent::with_capacity(8),
+            actuator: Actuator::new(&cfg.actuator, &cfg.entries.actuator)
+                .map_err(|e| anyhow!("actuator: {e}"))?,
+            actuator_inbox: Mailbox::with_capacity(4),
             delays: Sampler::new(cfg.delays.clone(), cfg.world.seed, UNMEASURED_HOP_NS),
             frame: vec![0; stride as usize * h as usize],
             packed: Vec::new(),
@@ -499,7 +560,6 @@ impl Cell {
             queue: Vec::with_capacity(64),
             lane_due_ns: [0; LANES],
             last_grip: None,
-            tactile_seq: 0,
             frame_seq: 0,
             trace: None,
             stop_index: None,
@@ -584,8 +644,8 @@ impl Cell {
         let mut reached_end = false;
         loop {
             let now = self.world.now_ns();
-            self.deliver(now);
-            self.periodic(now);
+            self.deliver(now)?;
+            self.periodic(now)?;
             if self.vision.is_some() {
                 if self.frame_due_ns.is_some_and(|due| due <= now) {
                     self.frame_due_ns = None;
@@ -601,7 +661,7 @@ impl Cell {
                     next_frame_ns += p.frame_ns;
                 }
             }
-            match self.grasp.phase() {
+            match self.grasp.machine().phase() {
                 Phase::Place | Phase::Release => {
                     reached_end = true;
                     break;
@@ -616,7 +676,7 @@ impl Cell {
         }
         let t = self.world.truth();
         let flag = |bit| t.flags & bit != 0;
-        let counts = self.grasp.counts();
+        let counts = self.grasp.machine().counts();
         Ok(PickOutcome {
             success: crate::job::judge(reached_end, self.held_seen, flag(WorldTruth::DROPPED)),
             damaged: flag(WorldTruth::DAMAGED),
@@ -659,7 +719,7 @@ impl Cell {
     }
 
     /// Delivers every message due by `now`, oldest first.
-    fn deliver(&mut self, now: u64) {
+    fn deliver(&mut self, now: u64) -> Result<()> {
         while let Some(i) = self
             .queue
             .iter()
@@ -671,14 +731,26 @@ impl Cell {
             let (_, msg) = self.queue.remove(i);
             match msg {
                 Msg::ToGrasp(input) => {
-                    let out = self.grasp.step(input, now);
-                    self.publish(out, now);
+                    let (topic, msg) = match input {
+                        Input::Slip(m) => (service::SLIP_STATE, m.wrap()),
+                        Input::Arm(m) => (service::ARM_STATE, m.wrap()),
+                        Input::Actuator(m) => (service::ACTUATOR_STATE, m.wrap()),
+                        Input::Vision(m) => (service::VISION_EVENT, m.wrap()),
+                        Input::Tick | Input::SafeHold => continue,
+                    };
+                    self.grasp_inbox.deliver(topic.name, msg);
+                    self.step_grasp(Wake::Input, now)?;
                 }
-                Msg::ToActuator(cmd) => self.actuator_cycle(Some(cmd), now),
+                Msg::ToActuator(cmd) => self.actuator_cycle(Some(cmd), now)?,
                 Msg::ToArm(cmd) => {
-                    self.world.apply_arm(&cmd);
+                    self.arm_inbox
+                        .deliver(service::ARM_COMMAND.name, cmd.wrap());
+                    self.step_arm(Wake::Input, now)?;
                 }
-                Msg::PhaseToSlip(event) => self.slip.on_phase(&event, event.stamp.origin_ns),
+                Msg::PhaseToSlip(event) => {
+                    self.slip_inbox.deliver(service::PHASE.name, event.wrap());
+                    self.step_slip(now)?;
+                }
                 Msg::PhaseToVision(event) => {
                     if let Ok(to) = Phase::try_from(event.to) {
                         self.vision_phase = to;
@@ -691,61 +763,117 @@ impl Cell {
                 }
             }
         }
+        Ok(())
     }
 
-    /// What one grasp step wants published, each on its lanes.
-    fn publish(&mut self, out: Outputs, now: u64) {
-        if let Some(e) = out.phase {
-            if let Ok(to) = Phase::try_from(e.to) {
-                self.phases.push(to);
-            }
-            if e.from == Phase::Grasp.code() {
-                self.stop_index = Some(e.reason);
-                self.stop_grip_n = e.grip_n;
-            }
-            self.send(now, Msg::PhaseToSlip(e));
-            if self.vision.is_some() {
-                self.send(now, Msg::PhaseToVision(e));
+    /// One grasp step through the process contract; what it sent goes on its lanes.
+    fn step_grasp(&mut self, wake: Wake, now: u64) -> Result<()> {
+        self.sent.begin(now);
+        self.grasp
+            .step(wake, now, &mut self.grasp_inbox, &mut self.sent)
+            .map_err(|e| anyhow!("grasp: {e}"))?;
+        for i in 0..self.sent.messages.len() {
+            let (topic, msg) = self.sent.messages[i];
+            match msg {
+                AnyMessage::PhaseEvent(e) => {
+                    if let Ok(to) = Phase::try_from(e.to) {
+                        self.phases.push(to);
+                    }
+                    if e.from == Phase::Grasp.code() {
+                        self.stop_index = Some(e.reason);
+                        self.stop_grip_n = e.grip_n;
+                    }
+                    self.send(now, Msg::PhaseToSlip(e));
+                    if self.vision.is_some() {
+                        self.send(now, Msg::PhaseToVision(e));
+                    }
+                }
+                AnyMessage::GripCommand(g) => {
+                    self.last_grip = Some(g);
+                    if g.cause == CommandCause::VisionSlip.code() {
+                        self.send(now, Msg::VisionTightened);
+                    }
+                    self.send(now, Msg::ToActuator(g));
+                }
+                AnyMessage::ArmCommand(a) => self.send(now, Msg::ToArm(a)),
+                other => bail!("grasp sent a {} on {topic}", other.type_name()),
             }
         }
-        if let Some(g) = out.grip {
-            self.last_grip = Some(g);
-            if g.cause == CommandCause::VisionSlip.code() {
-                self.send(now, Msg::VisionTightened);
+        Ok(())
+    }
+
+    /// One arm step through the process contract: what it passes on `world/arm_drive` moves
+    /// the world's arm at once (the world process reads its drive every physics step), its
+    /// `arm/state` goes to grasp.
+    fn step_arm(&mut self, wake: Wake, now: u64) -> Result<()> {
+        self.sent.begin(now);
+        self.arm
+            .step(wake, now, &mut self.arm_inbox, &mut self.sent)
+            .map_err(|e| anyhow!("arm: {e}"))?;
+        for i in 0..self.sent.messages.len() {
+            match self.sent.messages[i] {
+                (_, AnyMessage::ArmCommand(c)) => {
+                    self.world.apply_arm(&c);
+                }
+                (_, AnyMessage::ArmState(s)) => self.send(now, Msg::ToGrasp(Input::Arm(s))),
+                (topic, other) => bail!("arm sent a {} on {topic}", other.type_name()),
             }
-            self.send(now, Msg::ToActuator(g));
         }
-        if let Some(a) = out.arm {
-            self.send(now, Msg::ToArm(a));
+        Ok(())
+    }
+
+    /// One slip step through the process contract; its states go to grasp when the cell
+    /// senses by touch.
+    fn step_slip(&mut self, now: u64) -> Result<()> {
+        self.sent.begin(now);
+        self.slip
+            .step(Wake::Release, now, &mut self.slip_inbox, &mut self.sent)
+            .map_err(|e| anyhow!("slip: {e}"))?;
+        for i in 0..self.sent.messages.len() {
+            if let (_, AnyMessage::SlipState(state)) = self.sent.messages[i]
+                && self.cfg.sensing.tactile()
+            {
+                self.send(now, Msg::ToGrasp(Input::Slip(state)));
+            }
         }
+        Ok(())
     }
 
     /// The periodic releases due at `now`, each at its entry's period: the tactile sample →
     /// slip, the arm's state, the grasp tick and command refresh, the actuator's servo cycle;
     /// and the ground truth watch at every tick.
-    fn periodic(&mut self, now: u64) {
+    fn periodic(&mut self, now: u64) -> Result<()> {
         let p = self.cfg.periods;
         if now.is_multiple_of(p.tactile_ns) {
-            let mut sample = TactileSample::zeroed();
-            self.tactile_seq += 1;
-            sample.stamp = Stamp {
-                seq: self.tactile_seq,
-                ..Stamp::captured_at(now)
-            };
-            let n = self.world.tactile(&mut sample.force_n);
-            sample.n_tactels = n as u32;
-            let state: SlipState = self.slip.step(&sample, now);
-            if self.cfg.sensing.tactile() {
-                self.send(now, Msg::ToGrasp(Input::Slip(state)));
+            // The world's forces as the world process publishes them on `world/tactile`; the
+            // sampler takes the newest at its release.
+            let mut world = TactileSample::zeroed();
+            world.stamp = Stamp::captured_at(now);
+            let n = self.world.tactile(&mut world.force_n);
+            world.n_tactels = n as u32;
+            self.tactile_inbox
+                .deliver(service::WORLD_TACTILE.name, world.wrap());
+            self.sent.begin(now);
+            self.tactile
+                .step(Wake::Release, now, &mut self.tactile_inbox, &mut self.sent)
+                .map_err(|e| anyhow!("tactile: {e}"))?;
+            for i in 0..self.sent.messages.len() {
+                if let (topic, AnyMessage::TactileSample(s)) = self.sent.messages[i] {
+                    self.slip_inbox.deliver(topic, s.wrap());
+                }
+            }
+            if !self.slip_inbox.is_empty() {
+                self.step_slip(now)?;
             }
         }
         if now.is_multiple_of(p.arm_ns) {
             let arm: ArmState = self.world.arm_state();
-            self.send(now, Msg::ToGrasp(Input::Arm(arm)));
+            self.arm_inbox
+                .deliver(service::WORLD_ARM_STATE.name, arm.wrap());
+            self.step_arm(Wake::Release, now)?;
         }
         if now.is_multiple_of(p.grasp_ns) {
-            let out = self.grasp.step(Input::Tick, now);
-            self.publish(out, now);
+            self.step_grasp(Wake::Release, now)?;
             if let Some(g) = self.last_grip
                 && self
                     .queue
@@ -756,15 +884,17 @@ impl Cell {
             }
         }
         if now.is_multiple_of(p.actuator_ns) {
-            self.actuator_cycle(None, now);
+            self.actuator_cycle(None, now)?;
         }
         if self.world.truth().flags & WorldTruth::HELD != 0 {
             self.held_seen = true;
         }
+        Ok(())
     }
 
-    /// One step of the actuator: safety layer, drive into the world, state back to grasp.
-    fn actuator_cycle(&mut self, command: Option<GripCommand>, now: u64) {
+    /// One servo cycle of the actuator process: the world's hand state and the command (if
+    /// one came) in, the drive into the world, the state back to grasp.
+    fn actuator_cycle(&mut self, command: Option<GripCommand>, now: u64) -> Result<()> {
         if let Some(c) = command
             && (c.cause == CommandCause::TactileSlip.code()
                 || c.cause == CommandCause::VisionSlip.code())
@@ -775,11 +905,31 @@ impl Cell {
             self.applied_ns.push(now.saturating_sub(c.stamp.origin_ns));
         }
         let reading = self.world.hand_state();
-        let servo = SimHand::servo_state(&reading);
-        let action = self.safety.step(command, &servo, now);
-        self.world.apply_grip(&SimHand::drive_message(&action));
-        let state = actuator::safety::state_message(&action, &servo, now, now);
+        self.actuator_inbox
+            .deliver(service::WORLD_HAND_STATE.name, reading.wrap());
+        if let Some(c) = command {
+            self.actuator_inbox
+                .deliver(service::GRIP_COMMAND.name, c.wrap());
+        }
+        self.sent.begin(now);
+        self.actuator
+            .step(Wake::Release, now, &mut self.actuator_inbox, &mut self.sent)
+            .map_err(|e| anyhow!("actuator: {e}"))?;
+        let mut state = None;
+        for i in 0..self.sent.messages.len() {
+            match self.sent.messages[i] {
+                (_, AnyMessage::GripCommand(drive)) => {
+                    self.world.apply_grip(&drive);
+                }
+                (_, AnyMessage::ActuatorState(s)) => state = Some(s),
+                (topic, other) => bail!("the actuator sent a {} on {topic}", other.type_name()),
+            }
+        }
+        let Some(state) = state else {
+            bail!("the actuator's cycle sent no actuator/state");
+        };
         self.send(now, Msg::ToGrasp(Input::Actuator(state)));
+        Ok(())
     }
 
     fn capture(&mut self, now: u64) -> Result<()> {
@@ -962,7 +1112,16 @@ pub(crate) mod tests {
         assert_eq!(cfg.slip, g.params::<SlipParams>(of("slip")).unwrap());
         assert_eq!(cfg.camera, g.params::<CameraParams>(of("camera")).unwrap());
         let act: ActuatorParams = g.params(of("actuator")).unwrap();
-        assert_eq!(cfg.safety, act.safety);
+        assert_eq!(cfg.actuator, act);
+        assert_eq!(cfg.arm, g.params::<ArmParams>(of("arm")).unwrap());
+        assert_eq!(
+            cfg.tactile,
+            g.params::<TactileParams>(of("tactile")).unwrap()
+        );
+        // The contract processes are stepped as the graph's own entries.
+        assert_eq!(cfg.entries.slip.name, of("slip").name);
+        assert_eq!(cfg.entries.grasp.inputs, of("grasp").inputs);
+        assert_eq!(cfg.entries.arm.backend, of("arm").backend);
         // The trial protocol sets the sensing channels and runs one pick; nothing else.
         let mut grasp: GraspParams = g.params(of("grasp")).unwrap();
         grasp.sensing = Sensing::Both;

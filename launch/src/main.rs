@@ -93,8 +93,13 @@ enum Command {
     Delays(delays::DelaysArgs),
 }
 
+/// The command line's log filter when `RUST_LOG` is not set: the contract processes the
+/// virtual-clock executor steps in this process log each phase and lift at `info`, which the
+/// realtime processes write to their own logs; here they would bury the report.
+const LOG_FILTER: &str = "info,grasp::process=warn,slip::process=warn,arm::process=warn";
+
 fn main() -> ExitCode {
-    runtime::process::init_logging();
+    runtime::process::init_logging_with(LOG_FILTER);
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Run {
@@ -245,6 +250,10 @@ fn run(
     };
     let path = path.as_path();
     let graph = Graph::load(path)?;
+    runtime::node::remove_unfinished_services(
+        &graph.prefix,
+        runtime::node::creation_timeout(&graph.prefix),
+    );
     match runtime::node::cleanup_dead_nodes_within(&graph.prefix, supervisor::CLEANUP_LIMIT) {
         runtime::node::Cleanup::Done(0) => {}
         runtime::node::Cleanup::Done(cleaned) => println!(

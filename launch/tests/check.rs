@@ -183,3 +183,13 @@ fn a_negative_crush_guard_of_the_actuator_is_refused_where_it_is_written() {
         "{printed}"
     );
 }
+
+#[test]
+fn an_input_the_process_does_not_read_is_refused_by_its_declared_ports() {
+    let (ok, printed) = check("grasp_reads_its_phase.toml");
+    assert!(!ok, "{printed}");
+    assert!(
+        printed.contains("process \"grasp\" does not read grasp/phase (it reads supervisor/order, arm/state, actuator/state, vision/event, slip/state)"),
+        "{printed}"
+    );
+}

@@ -24,7 +24,7 @@ pub mod service;
 
 pub use codes::*;
 pub use messages::*;
-pub use registry::TYPE_NAMES;
+pub use registry::{AnyMessage, TYPE_NAMES};
 
 /// Largest number of tactels one [`TactileSample`] carries (paper 001's hand 2 has 16).
 pub const MAX_TACTELS: usize = 32;
@@ -62,6 +62,10 @@ pub trait Message: Stamped + Finite + Copy + bytemuck::Pod + core::fmt::Debug + 
     fn seal_if_sealed(&mut self);
     /// `false` only for a control message whose CRC does not match.
     fn crc_valid(&self) -> bool;
+    /// The message as an [`AnyMessage`].
+    fn wrap(self) -> AnyMessage;
+    /// The message `m` holds when it is of this type.
+    fn unwrap(m: &AnyMessage) -> Option<Self>;
 }
 
 const CRC32C: crc::Crc<u32> = crc::Crc::<u32>::new(&crc::CRC_32_ISCSI);

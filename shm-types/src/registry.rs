@@ -11,6 +11,26 @@ macro_rules! registry {
         /// The iceoryx2 type name of every message type, in registry order.
         pub const TYPE_NAMES: &[&str] = &[$($name),+];
 
+        /// One message of any registered type, by value: what an executor that is not iceoryx2
+        /// (the virtual-clock cell) queues between processes. [`Message::wrap`] and
+        /// [`Message::unwrap`] convert.
+        #[derive(Debug, Clone, Copy, PartialEq)]
+        pub enum AnyMessage {
+            $(
+                #[doc = concat!("A `", $name, "`.")]
+                $t($crate::$t),
+            )+
+        }
+
+        impl AnyMessage {
+            /// The iceoryx2 type name of the message held.
+            pub fn type_name(&self) -> &'static str {
+                match self {
+                    $( AnyMessage::$t(_) => $name, )+
+                }
+            }
+        }
+
         /// Runs `$body` with `$T` bound to the message type whose iceoryx2 type name is
         /// `$type_name`, or `$other` when no message type has that name:
         ///
@@ -37,6 +57,7 @@ macro_rules! registry {
         impl $crate::Message for $crate::$t {
             const TYPE_NAME: &'static str = $name;
             const SEALED: bool = true;
+            registry!(@any $t);
             fn seal_if_sealed(&mut self) {
                 $crate::Sealed::seal(self)
             }
@@ -45,10 +66,22 @@ macro_rules! registry {
             }
         }
     };
+    (@any $t:ident) => {
+        fn wrap(self) -> $crate::AnyMessage {
+            $crate::AnyMessage::$t(self)
+        }
+        fn unwrap(m: &$crate::AnyMessage) -> Option<Self> {
+            match m {
+                $crate::AnyMessage::$t(v) => Some(*v),
+                _ => None,
+            }
+        }
+    };
     (@impl plain $t:ident $name:literal) => {
         impl $crate::Message for $crate::$t {
             const TYPE_NAME: &'static str = $name;
             const SEALED: bool = false;
+            registry!(@any $t);
             fn seal_if_sealed(&mut self) {}
             fn crc_valid(&self) -> bool {
                 true
@@ -101,5 +134,18 @@ mod tests {
             assert!(with_message_type!(*a, T => T::TYPE_NAME == *a, else false));
         }
         assert!(!with_message_type!("deftgrip.Nothing.v1", T => true, else false));
+    }
+
+    #[test]
+    fn a_wrapped_message_unwraps_as_its_own_type_only() {
+        use crate::{AnyMessage, SlipState, TactileSample};
+        use bytemuck::Zeroable;
+        let mut s = SlipState::zeroed();
+        s.setpoint_n = 1.25;
+        let any = s.wrap();
+        assert_eq!(any.type_name(), SlipState::TYPE_NAME);
+        assert_eq!(SlipState::unwrap(&any).map(|s| s.setpoint_n), Some(1.25));
+        assert!(TactileSample::unwrap(&any).is_none());
+        assert!(matches!(any, AnyMessage::SlipState(_)));
     }
 }

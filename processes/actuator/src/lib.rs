@@ -13,6 +13,7 @@
 pub mod backend;
 pub mod dynamixel;
 pub mod fake;
+pub mod process;
 pub mod safety;
 
 use serde::Deserialize;

@@ -3,11 +3,13 @@
 //! `arm/state` every cycle (100 Hz by default). A freeze ordered by the supervisor's safe state
 //! is applied whatever the grasp process says, and nothing but an explicit resume lifts it.
 //!
-//! The driver is a trait so that a real arm plugs in beside the simulated one: the `sim` driver
-//! (in `main.rs`) forwards commands to the world process (`world/arm_drive`) and reads its arm
-//! back (`world/arm_state`).
+//! The driver is a trait so that a real arm plugs in beside the simulated one, which
+//! [`process::Arm`] reaches over the world process's ports (`world/arm_drive`,
+//! `world/arm_state`).
 
 #![forbid(unsafe_code)]
+
+pub mod process;
 
 use shm_types::{ArmCommand, ArmCommandKind, ArmState, Finite};
 

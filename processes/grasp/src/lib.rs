@@ -36,6 +36,8 @@
 
 #![forbid(unsafe_code)]
 
+pub mod process;
+
 use bytemuck::Zeroable;
 use serde::Deserialize;
 use shm_types::{

@@ -10,8 +10,10 @@
 
 pub mod check;
 pub mod clock;
+pub mod contract;
 pub mod cycle;
 pub mod duration;
+pub mod exec;
 pub mod graph;
 pub mod liveness;
 pub mod node;

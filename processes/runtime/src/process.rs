@@ -95,8 +95,13 @@ impl ProcessCtx {
 
 /// Sets up logging to standard error (`RUST_LOG` filters, default `info`).
 pub fn init_logging() {
+    init_logging_with("info");
+}
+
+/// Sets up logging to standard error: `RUST_LOG` filters, `default` when it is not set.
+pub fn init_logging_with(default: &str) {
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(default));
     let ansi = std::io::IsTerminal::is_terminal(&std::io::stderr());
     let _ = tracing_subscriber::fmt()
         .with_env_filter(filter)

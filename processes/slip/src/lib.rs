@@ -41,6 +41,8 @@
 
 #![forbid(unsafe_code)]
 
+pub mod process;
+
 use serde::Deserialize;
 use shm_types::{Phase, PhaseEvent, SlipState, Stamp, TactileSample};
 

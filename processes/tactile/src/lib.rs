@@ -12,6 +12,7 @@
 
 #![forbid(unsafe_code)]
 
+pub mod process;
 pub mod replay;
 pub mod serial;
 

@@ -1,5 +1,6 @@
-//! Backends drive the hand: [`sim`] the world's simulated hand, [`dynamixel`] the two
-//! Dynamixel servos of a T42 hand. Both sit behind [`Hand`], below the same safety layer.
+//! Backends drive the hand: [`sim`] the world's simulated hand (over the world's ports, which
+//! the actuator process owns), [`dynamixel`] the two Dynamixel servos of a T42 hand behind
+//! [`Hand`]; both below the same safety layer.
 
 pub mod dynamixel;
 pub mod sim;
@@ -16,9 +17,6 @@ pub enum HandError {
     /// The servos are in a state the actuator will not take over.
     #[error("{0}")]
     Attach(String),
-    /// An iceoryx2 port failed.
-    #[error("{0}")]
-    Runtime(#[from] runtime::RuntimeError),
 }
 
 /// A hand the actuator drives.

@@ -5,30 +5,16 @@
 //! `ReleasePower` when its torque is off, `hw_error`).
 
 use bytemuck::Zeroable;
-use runtime::{Input, Node, Output};
-use shm_types::{ActuatorState, CommandCause, GripCommand, GripMode, SafetyState, Stamp, service};
+use shm_types::{ActuatorState, CommandCause, GripCommand, GripMode, SafetyState, Stamp};
 
-use super::{Hand, HandError};
 use crate::safety::{ServoAction, ServoState};
 
-/// The world's hand.
+/// The world's hand, as the actuator process reaches it over the world's ports
+/// ([`crate::process::Actuator`]): what its messages mean to the safety layer.
 #[derive(Debug)]
-pub struct SimHand {
-    drive: Output<GripCommand>,
-    state: Input<ActuatorState>,
-    last: ServoState,
-}
+pub struct SimHand;
 
 impl SimHand {
-    /// Opens the drive output and the state input of the world's hand.
-    pub fn new(node: &Node) -> Result<Self, HandError> {
-        Ok(SimHand {
-            drive: Output::new(node, service::WORLD_HAND_DRIVE)?,
-            state: Input::new(node, service::WORLD_HAND_STATE, None)?,
-            last: ServoState::default(),
-        })
-    }
-
     /// The state message as the safety layer sees it.
     pub fn servo_state(s: &ActuatorState) -> ServoState {
         ServoState {
@@ -57,29 +43,5 @@ impl SimHand {
         c.position_rad = action.drive.position_rad;
         c.speed_rad_s = action.drive.speed_rad_s;
         c
-    }
-}
-
-impl Hand for SimHand {
-    fn attach(&mut self, now_ns: u64) -> Result<ServoState, HandError> {
-        Ok(self.read(now_ns))
-    }
-
-    fn read(&mut self, now_ns: u64) -> ServoState {
-        match self.state.latest(now_ns) {
-            Ok(Some(s)) => {
-                self.last = Self::servo_state(&s);
-                self.last
-            }
-            _ => ServoState {
-                valid: false,
-                ..self.last
-            },
-        }
-    }
-
-    fn write(&mut self, action: &ServoAction, _now_ns: u64) -> Result<(), HandError> {
-        self.drive.send(Self::drive_message(action))?;
-        Ok(())
     }
 }

@@ -1,0 +1,318 @@
+//! The realtime executor of the [process contract](crate::contract): one OS process per graph
+//! entry, an iceoryx2 port per declared input the graph connects and per output, the
+//! periodic or triggered loop of [`crate::cycle`] the entry's release asks for, and the
+//! heartbeat and health reports.
+//!
+//! A process binary is one line:
+//!
+//! ```text
+//! fn main() -> std::process::ExitCode {
+//!     runtime::exec::main::<slip::process::Slip>()
+//! }
+//! ```
+
+use std::any::Any;
+use std::process::ExitCode;
+use std::time::Duration;
+
+use iceoryx2::port::listener::Listener;
+use iceoryx2::prelude::ZeroCopySend;
+use shm_types::service::{Payload, Topic};
+use shm_types::{Message, RejectReason};
+
+use crate::contract::{Inbox, Outbox, PortError, Process, StepError, Wake};
+use crate::cycle::{Flow, loop_stats, run_periodic, run_triggered};
+use crate::liveness::Liveness;
+use crate::node::{Ipc, Node};
+use crate::process::ProcessCtx;
+use crate::{Input, InputCounts, Output, Release, RuntimeError, monotonic_ns};
+
+/// Runs process type `P` as the graph entry named on the command line, until its step stops
+/// it, SIGTERM or SIGINT.
+pub fn main<P: Process>() -> ExitCode {
+    crate::process::main(P::KIND, |ctx| run::<P>(&ctx))
+}
+
+/// An input port of any message type.
+trait AnyInput {
+    fn topic(&self) -> &Topic;
+    fn listener(&self) -> &Listener<Ipc>;
+    /// Receives the next message into `slot`, an `Option<T>` of the port's type.
+    fn receive_into(&self, now_ns: u64, slot: &mut dyn Any) -> Result<(), RuntimeError>;
+    fn reject(&self, reason: RejectReason);
+    fn counts(&self) -> InputCounts;
+}
+
+impl<T: Message + ZeroCopySend> AnyInput for Input<T> {
+    fn topic(&self) -> &Topic {
+        Input::topic(self)
+    }
+    fn listener(&self) -> &Listener<Ipc> {
+        Input::listener(self)
+    }
+    fn receive_into(&self, now_ns: u64, slot: &mut dyn Any) -> Result<(), RuntimeError> {
+        let slot = slot
+            .downcast_mut::<Option<T>>()
+            .ok_or_else(|| RuntimeError::Service {
+                service: self.topic().name.to_string(),
+                what: format!("read as another type than {}", T::TYPE_NAME),
+            })?;
+        *slot = self.receive(now_ns)?;
+        Ok(())
+    }
+    fn reject(&self, reason: RejectReason) {
+        Input::reject(self, reason);
+    }
+    fn counts(&self) -> InputCounts {
+        Input::counts(self)
+    }
+}
+
+/// An output port of any message type.
+trait AnyOutput {
+    fn topic(&self) -> &Topic;
+    /// Sends `msg`, a `T` of the port's type.
+    fn send_from(&mut self, msg: &dyn Any) -> Result<(), RuntimeError>;
+}
+
+impl<T: Message + ZeroCopySend> AnyOutput for Output<T> {
+    fn topic(&self) -> &Topic {
+        Output::topic(self)
+    }
+    fn send_from(&mut self, msg: &dyn Any) -> Result<(), RuntimeError> {
+        let msg = msg
+            .downcast_ref::<T>()
+            .ok_or_else(|| RuntimeError::Service {
+                service: self.topic().name.to_string(),
+                what: format!("written as another type than {}", T::TYPE_NAME),
+            })?;
+        self.send(*msg).map(|_| ())
+    }
+}
+
+fn message_type(topic: &Topic) -> Result<&'static str, RuntimeError> {
+    match topic.payload {
+        Payload::Message(name) => Ok(name),
+        _ => Err(RuntimeError::Service {
+            service: topic.name.to_string(),
+            what: "a frame topic, which the contract's ports do not carry yet".into(),
+        }),
+    }
+}
+
+fn open_input(
+    node: &Node,
+    topic: Topic,
+    max_age: Option<Duration>,
+) -> Result<Box<dyn AnyInput>, RuntimeError> {
+    let name = message_type(&topic)?;
+    shm_types::with_message_type!(name, T => {
+        Ok(Box::new(Input::<T>::new(node, topic, max_age)?) as Box<dyn AnyInput>)
+    }, else Err(RuntimeError::Service {
+        service: topic.name.to_string(),
+        what: format!("{name} is not a registered message type"),
+    }))
+}
+
+fn open_output(node: &Node, topic: Topic) -> Result<Box<dyn AnyOutput>, RuntimeError> {
+    let name = message_type(&topic)?;
+    shm_types::with_message_type!(name, T => {
+        Ok(Box::new(Output::<T>::new(node, topic)?) as Box<dyn AnyOutput>)
+    }, else Err(RuntimeError::Service {
+        service: topic.name.to_string(),
+        what: format!("{name} is not a registered message type"),
+    }))
+}
+
+/// The inputs of one process at one release, as its step's [`Inbox`]. The ports are shared
+/// (an input receives through `&self`), so the loop's WaitSet keeps its listeners attached.
+struct Inputs<'a> {
+    ports: &'a [Box<dyn AnyInput>],
+    now_ns: u64,
+}
+
+fn port_error(topic: &Topic, e: &RuntimeError) -> PortError {
+    PortError {
+        topic: topic.name,
+        what: e.to_string(),
+    }
+}
+
+impl Inbox for Inputs<'_> {
+    fn next<T: Message>(&mut self, topic: Topic) -> Result<Option<T>, PortError> {
+        let Some(input) = self.ports.iter().find(|i| *i.topic() == topic) else {
+            return Ok(None);
+        };
+        let mut slot: Option<T> = None;
+        input
+            .receive_into(self.now_ns, &mut slot)
+            .map_err(|e| port_error(&topic, &e))?;
+        Ok(slot)
+    }
+
+    fn reject(&mut self, topic: Topic, reason: RejectReason) {
+        if let Some(input) = self.ports.iter().find(|i| *i.topic() == topic) {
+            input.reject(reason);
+        }
+    }
+
+    fn rejected_total(&self, topic: Topic) -> u64 {
+        self.ports
+            .iter()
+            .find(|i| *i.topic() == topic)
+            .map_or(0, |i| i.counts().rejected_total())
+    }
+}
+
+/// The outputs of one process, as its step's [`Outbox`].
+struct Outputs(Vec<Box<dyn AnyOutput>>);
+
+impl Outbox for Outputs {
+    fn send<T: Message>(&mut self, topic: Topic, msg: T) -> Result<(), PortError> {
+        let output = self
+            .0
+            .iter_mut()
+            .find(|o| *o.topic() == topic)
+            .ok_or_else(|| PortError {
+                topic: topic.name,
+                what: "not an output the process declared".into(),
+            })?;
+        output.send_from(&msg).map_err(|e| port_error(&topic, &e))
+    }
+
+    fn clock_ns(&self) -> u64 {
+        monotonic_ns()
+    }
+}
+
+/// Whether a message on `topic` releases `P` (its declared port says so).
+fn wakes<P: Process>(topic: &Topic) -> bool {
+    P::PORTS.input(topic).is_some_and(|p| p.wakes)
+}
+
+/// Runs `P` as `ctx`'s graph entry.
+pub fn run<P: Process>(ctx: &ProcessCtx) -> Result<(), RuntimeError> {
+    let params: P::Params = ctx.checked_params()?;
+    let located = |what: String| {
+        RuntimeError::Other(format!(
+            "{}: process \"{}\": {what}",
+            ctx.graph.path.display(),
+            ctx.spec.name
+        ))
+    };
+    P::PORTS.check(&ctx.spec).map_err(located)?;
+    let mut process = P::new(&params, &ctx.spec).map_err(|e| located(format!("params: {e}")))?;
+    let release_deadline = process.release_deadline(&ctx.spec);
+    let inputs: Vec<Box<dyn AnyInput>> = ctx
+        .spec
+        .inputs
+        .iter()
+        .map(|i| open_input(&ctx.node, i.topic, i.max_age))
+        .collect::<Result<_, _>>()?;
+    let mut outputs = Outputs(
+        P::PORTS
+            .outputs
+            .iter()
+            .map(|t| open_output(&ctx.node, *t))
+            .collect::<Result<_, _>>()?,
+    );
+    let mut liveness = Liveness::new(&ctx.node, ctx.grant.clone())?;
+    let mut stats = loop_stats();
+    let mut failure: Option<StepError> = None;
+    let mut counts: Vec<InputCounts> = Vec::with_capacity(inputs.len());
+
+    let mut step = |wake: Wake, now_ns: u64, stats: &crate::LoopStats| -> Flow {
+        let mut inbox = Inputs {
+            ports: &inputs,
+            now_ns,
+        };
+        let flow = match process.step(wake, now_ns, &mut inbox, &mut outputs) {
+            Ok(flow) => flow,
+            Err(e) => {
+                failure = Some(e);
+                return Flow::Stop;
+            }
+        };
+        if wake != Wake::Input {
+            let state = process.state();
+            counts.clear();
+            counts.extend(inputs.iter().map(|i| i.counts()));
+            if let Err(e) = liveness.tick(now_ns, state, stats, &counts) {
+                failure = Some(StepError::Process(e.to_string()));
+                return Flow::Stop;
+            }
+        }
+        flow
+    };
+
+    match ctx.spec.release {
+        Release::Periodic(period) => {
+            let listeners: Vec<&Listener<Ipc>> = inputs
+                .iter()
+                .filter(|i| wakes::<P>(i.topic()))
+                .map(|i| i.listener())
+                .collect();
+            run_periodic(
+                period,
+                ctx.spec.deadline,
+                &listeners,
+                &mut stats,
+                |tick, stats| {
+                    let wake = if tick.input {
+                        Wake::Input
+                    } else {
+                        Wake::Release
+                    };
+                    step(wake, monotonic_ns(), stats)
+                },
+            )?;
+        }
+        Release::Trigger(trigger) => {
+            let deadline = release_deadline.ok_or_else(|| {
+                located(format!(
+                    "a process triggered by {} needs a deadline (what counts as its trigger being late)",
+                    trigger.name
+                ))
+            })?;
+            let trigger_at = inputs
+                .iter()
+                .position(|i| *i.topic() == trigger)
+                .expect("checked against the ports");
+            let others: Vec<&Listener<Ipc>> = inputs
+                .iter()
+                .enumerate()
+                .filter(|(i, p)| *i != trigger_at && wakes::<P>(p.topic()))
+                .map(|(_, p)| p.listener())
+                .collect();
+            run_triggered(
+                inputs[trigger_at].listener(),
+                deadline,
+                &others,
+                &mut stats,
+                |tick, stats| {
+                    let wake = if tick.timed_out {
+                        Wake::Late
+                    } else {
+                        Wake::Release
+                    };
+                    step(wake, monotonic_ns(), stats)
+                },
+            )?;
+        }
+        Release::Free => {
+            return Err(located(
+                "needs a period or a trigger in the graph file".into(),
+            ));
+        }
+    }
+    if let Some(e) = failure {
+        return Err(located(e.to_string()));
+    }
+    process.stop();
+    tracing::info!(
+        process = %ctx.spec.name,
+        "stopped after {} releases, {} deadline misses",
+        stats.loop_count, stats.deadline_misses
+    );
+    Ok(())
+}
