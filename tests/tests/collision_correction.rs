@@ -36,6 +36,7 @@ fn a_fingertip_landing_on_the_egg_is_seen_and_corrected_before_the_grasp() {
     });
     let run_dir = dir.path().join("run");
     let prefix = unique_prefix("coll");
+    let _files = runtime::node::GraphFilesGuard(prefix.clone());
 
     let probe = Node::open(&prefix, "probe", 92).unwrap();
     let events: Input<VisionEvent> = Input::new(&probe, service::VISION_EVENT, None).unwrap();

@@ -25,6 +25,7 @@ fn sample(seq: u64, origin_ns: u64, force: f32) -> TactileSample {
 #[test]
 fn a_subscriber_rejects_and_counts_stale_repeated_nan_and_bad_crc_samples() {
     let prefix = format!("checks_{}", std::process::id());
+    let _files = runtime::node::GraphFilesGuard(prefix.clone());
     let pub_node = Node::open(&prefix, "garbage", 5).unwrap();
     let sub_node = Node::open(&prefix, "consumer", 6).unwrap();
     let input: Input<TactileSample> = Input::new(
@@ -73,6 +74,7 @@ fn a_subscriber_rejects_and_counts_stale_repeated_nan_and_bad_crc_samples() {
 #[test]
 fn a_publisher_stamps_and_seals_what_it_sends() {
     let prefix = format!("stamps_{}", std::process::id());
+    let _files = runtime::node::GraphFilesGuard(prefix.clone());
     let node = Node::open(&prefix, "tactile", 3).unwrap();
     let input: Input<TactileSample> = Input::new(&node, service::TACTILE_SAMPLE, None).unwrap();
     let mut output: Output<TactileSample> = Output::new(&node, service::TACTILE_SAMPLE).unwrap();
@@ -98,6 +100,7 @@ fn a_publisher_stamps_and_seals_what_it_sends() {
 #[test]
 fn a_command_service_admits_exactly_one_publisher() {
     let prefix = format!("onepub_{}", std::process::id());
+    let _files = runtime::node::GraphFilesGuard(prefix.clone());
     let grasp = Node::open(&prefix, "grasp", 1).unwrap();
     let rogue = Node::open(&prefix, "rogue", 2).unwrap();
     let _first: Output<shm_types::GripCommand> =

@@ -36,6 +36,7 @@ fn deftgrip_run_picks_two_boiled_eggs_without_dropping_or_damaging_them() {
         .env("DEFTGRIP_PREFIX", unique_prefix("pnp"))
         .output()
         .unwrap();
+    runtime::node::remove_graph_files(&unique_prefix("pnp"));
     let stdout = String::from_utf8_lossy(&out.stdout);
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(

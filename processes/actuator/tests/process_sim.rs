@@ -83,6 +83,7 @@ fn world_step(
 #[test]
 fn the_sim_actuator_applies_commands_with_their_stamps_rejects_garbage_and_holds_when_they_stop() {
     let prefix = format!("act_{}", std::process::id());
+    let _files = runtime::node::GraphFilesGuard(prefix.clone());
     let dir = tempfile::tempdir().unwrap();
     let graph = dir.path().join("graph.toml");
     std::fs::write(&graph, GRAPH).unwrap();

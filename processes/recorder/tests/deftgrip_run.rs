@@ -84,6 +84,7 @@ fn run() -> &'static Run {
             .env("DEFTGRIP_PREFIX", format!("rec_run_{}", std::process::id()))
             .output()
             .unwrap();
+        runtime::node::remove_graph_files(&format!("rec_run_{}", std::process::id()));
         // The pick's outcome is not what is tested here (tests/tests/pick_and_place.rs is):
         // a run stopped by its timeout is recorded and closed the same way.
         let stdout = String::from_utf8_lossy(&out.stdout);

@@ -385,6 +385,17 @@ pub fn remove_graph_files(prefix: &str) -> usize {
     removed
 }
 
+/// Calls [`remove_graph_files`] for its prefix when dropped: made before a test's nodes, it goes
+/// after them, also when the test fails.
+#[derive(Debug)]
+pub struct GraphFilesGuard(pub String);
+
+impl Drop for GraphFilesGuard {
+    fn drop(&mut self) {
+        remove_graph_files(&self.0);
+    }
+}
+
 /// iceoryx2's creation timeout in the graph's configuration: how long an open waits for a
 /// service that is being created before it fails with `HangsInCreation`.
 pub fn creation_timeout(prefix: &str) -> std::time::Duration {
@@ -451,13 +462,6 @@ mod tests {
         assert_eq!(cleanup_dead_nodes_within(&prefix, limit), Cleanup::Done(0));
         assert!(list_nodes(&prefix).unwrap().is_empty());
         // The graph-wide management segment the child's node created stays with the prefix.
-        for f in std::fs::read_dir("/dev/shm").unwrap().flatten() {
-            if f.file_name()
-                .to_string_lossy()
-                .starts_with(&format!("dg_{prefix}_"))
-            {
-                let _ = std::fs::remove_file(f.path());
-            }
-        }
+        assert!(remove_graph_files(&prefix) >= 1);
     }
 }

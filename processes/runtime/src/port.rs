@@ -532,6 +532,7 @@ mod tests {
     fn a_service_left_half_created_is_waited_out_removed_and_opened_again() {
         use std::os::unix::fs::PermissionsExt;
         let prefix = format!("rt_halfmade_{}", std::process::id());
+        let _files = crate::node::GraphFilesGuard(prefix.clone());
         let creator = Node::open(&prefix, "creator", 1).unwrap();
         let out = Output::<TactileSample>::new(&creator, SMOKE_PING).unwrap();
         // What a creator killed half-way leaves: static files that were never made read-only

@@ -145,10 +145,14 @@ fn assert_own_round_trip(prefix: &str, token: u32) {
 
 #[test]
 fn two_processes_round_trip_stamped_samples() {
-    assert_own_round_trip(&format!("rt_a_{}", std::process::id()), 11);
+    let prefix = format!("rt_a_{}", std::process::id());
+    let _files = runtime::node::GraphFilesGuard(prefix.clone());
+    assert_own_round_trip(&prefix, 11);
 }
 
 #[test]
 fn a_second_graph_with_another_prefix_runs_alongside_without_crosstalk() {
-    assert_own_round_trip(&format!("rt_b_{}", std::process::id()), 22);
+    let prefix = format!("rt_b_{}", std::process::id());
+    let _files = runtime::node::GraphFilesGuard(prefix.clone());
+    assert_own_round_trip(&prefix, 22);
 }
