@@ -1,62 +1,48 @@
-//! The whole control loop of the simulated cell in one process, lock-stepped on a virtual clock
-//! (DESIGN §1 (b)): the same `step` code the realtime processes run, with the graph's
-//! latencies added as virtual delays. Tactile, slip, grasp, actuator and arm run through the
-//! process contract ([`runtime::contract::Process`]) exactly as the realtime executor runs
-//! them, with a [`Mailbox`] for inbox and [`Sent`] for outbox; world, camera and vision are
-//! still called directly.
+//! The virtual-clock executor of the process contract (DESIGN §1 (b)): every contract process
+//! of a graph file — world, camera, vision, tactile, slip, grasp, actuator, arm — stepped in one
+//! OS process on a virtual clock, through [`runtime::contract::Process`] exactly as the realtime
+//! executor steps them, with a [`Mailbox`] for inbox and [`Sent`] for outbox.
 //!
-//! One millisecond of virtual time per loop turn:
+//! - **Releases** are the graph's: a periodic entry at every multiple of its `period` (ticks of
+//!   the world's physics period), with [`Wake::Input`] when a waking input arrives between
+//!   releases; a triggered entry by each waking input, and [`Wake::Late`] when none came within
+//!   its release deadline. Entries released on the same tick run in the graph's order.
+//! - **Routing** is the graph's: a message goes to every entry whose inputs list its topic; a
+//!   frame goes to a reader only when the reader is not still busy with the frame before.
+//! - **Delays** are the realtime graph's, drawn from the delay model measured beside the graph
+//!   (`<graph>.delays.toml`, [`crate::delays`]): a periodic source's capture → publish time,
+//!   plus the receiver's measured response to the topic when the topic wakes it (vision's is
+//!   its compute time per frame). An input read only at the receiver's releases waits for them
+//!   and nothing else. An unmeasured waking hop takes [`UNMEASURED_HOP_NS`].
 //!
-//! - **world** — [`World::advance`] at its physics rate (1 kHz by default);
-//! - **tactile** — every 10 ms (100 Hz, paper 001 §IV-A) the [`Tactile`] process takes the
-//!   newest [`World::tactile`] forces and sends its `tactile/sample` to the [`Slip`] process;
-//!   its `slip/state` reaches the grasp machine one hop later;
-//! - **camera and vision** — at the configured frame rate the scene is rendered with
-//!   [`world::render::render`] into one reused buffer and handed to [`vision::Vision::step`]
-//!   one frame period after capture (the vision process needs up to a frame to process a frame,
-//!   so its events are one frame old when the grasp sees them);
-//! - **grasp** — the [`Grasp`] process on every input and on a 100 Hz tick; its grip
-//!   commands go to the actuator, its arm commands to the world's arm and its phase events to
-//!   slip and vision, each one hop later; a grip command caused by a vision slip tells vision
-//!   to re-reference (§III-E of paper 000);
-//! - **actuator** — the [`Actuator`] process (its safety layer) steps on every command and on
-//!   its 10 ms servo cycle, between the grasp machine and [`World::apply_grip`]; what it
-//!   applied goes back to the grasp machine as an [`ActuatorState`];
-//! - **arm** — the [`Arm`] process: each command it passes moves the world's arm
-//!   ([`World::apply_arm`]); at its period the world's [`ArmState`] becomes the grasp
-//!   machine's `arm/state`.
-//!
-//! The grasp process publishes a grip command on each transition; like the grasp process's
-//! wiring, the cell re-sends the last one at the grasp period so that the actuator's command
-//! watchdog (DESIGN §5) sees a live controller.
-//!
+//! The supervisor and the recorder are not stepped: they watch a realtime graph. The trial
+//! protocol chooses the object, the seed and the sensing channels (camera and vision run only
+//! when the grasp senses by vision, tactile and slip only when it senses by touch).
 //! [`Cell::run_pick`] runs one pick-and-place and judges it from the world's ground truth
 //! ([`WorldTruth`]), never from what the controller believes.
 
-use anyhow::{Context, Result, anyhow, bail};
-use bytemuck::Zeroable;
+use std::any::Any;
+
+use anyhow::{Result, anyhow, bail};
 use runtime::graph::{Graph, ProcessSpec, Release};
-use shm_types::{
-    ArmCommand, ArmState, CommandCause, FrameHeader, GripCommand, Phase, PhaseEvent, PixelFormat,
-    Stamp, TactileSample, WorldTruth, service,
-};
+use shm_types::{AnyMessage, CommandCause, FrameHeader, Phase, WorldTruth};
 
 use actuator::ActuatorParams;
 use actuator::process::Actuator;
 use arm::process::{Arm, ArmParams};
 use camera::CameraParams;
+use camera::process::Camera;
 use grasp::process::Grasp;
-use grasp::{GraspParams, Input, Sensing};
-use runtime::contract::{Mailbox, Process, Sent, Wake};
-use shm_types::{AnyMessage, Message};
+use grasp::{GraspParams, Sensing};
+use runtime::contract::{Mailbox, Ports, Process, Sent, Wake};
 use slip::SlipParams;
 use slip::process::Slip;
 use tactile::TactileParams;
 use tactile::process::Tactile;
-use vision::approach::ApproachWatch;
-use vision::collision::CollisionParams;
-use vision::{Vision, VisionParams};
+use vision::VisionParams;
+use vision::process::VisionProcess;
 use world::params::WorldParams;
+use world::process::WorldProcess;
 use world::{ObjectSpec, World, WorldConfig};
 
 use crate::delays::{DelayModel, Sampler};
@@ -88,28 +74,15 @@ pub struct Periods {
     pub frame_ns: u64,
 }
 
-/// The graph entries whose hops the cell draws delays for.
-#[derive(Debug, Clone, Default, PartialEq, Eq)]
-pub struct Names {
-    /// The camera entry.
-    pub camera: String,
-    /// The tactile entry.
-    pub tactile: String,
-    /// The vision entry.
-    pub vision: String,
-    /// The slip entry.
-    pub slip: String,
-    /// The grasp entry.
-    pub grasp: String,
-    /// The actuator entry.
-    pub actuator: String,
-    /// The arm entry.
-    pub arm: String,
-}
-
-/// The graph entries the cell runs through [`runtime::contract::Process`].
+/// The graph entries the cell steps through [`runtime::contract::Process`].
 #[derive(Debug, Clone)]
 pub struct Entries {
+    /// The world entry.
+    pub world: ProcessSpec,
+    /// The camera entry.
+    pub camera: ProcessSpec,
+    /// The vision entry.
+    pub vision: ProcessSpec,
     /// The slip entry.
     pub slip: ProcessSpec,
     /// The grasp entry.
@@ -135,6 +108,8 @@ pub struct CellConfig {
     pub object: ObjectSpec,
     /// The simulated cell (the world entry's params).
     pub world: WorldConfig,
+    /// How often the world publishes its truth, scene and tactile forces (its `publish_hz`).
+    pub world_publish_hz: f64,
     /// The camera entry's params (its size is the rendered frame's).
     pub camera: CameraParams,
     /// Paper 000's vision (the vision entry's params).
@@ -151,12 +126,10 @@ pub struct CellConfig {
     pub arm: ArmParams,
     /// The entries' periods.
     pub periods: Periods,
-    /// Entry names, for the delay model.
-    pub names: Names,
     /// The entries stepped through the process contract, as the realtime executor runs them.
     pub entries: Entries,
     /// The hop delays measured on the realtime graph (`<graph>.delays.toml`); `None`: every
-    /// hop takes [`UNMEASURED_HOP_NS`] and vision one frame period.
+    /// waking hop takes [`UNMEASURED_HOP_NS`].
     pub delays: Option<DelayModel>,
     /// The pick's time limit, virtual ns.
     pub timeout_ns: u64,
@@ -298,6 +271,7 @@ impl CellConfig {
             sensing,
             object: object.clone(),
             world,
+            world_publish_hz: wp.publish_hz,
             camera,
             vision,
             tactile,
@@ -306,16 +280,10 @@ impl CellConfig {
             actuator: act,
             arm: arm_params,
             periods,
-            names: Names {
-                camera: c.name.clone(),
-                tactile: t.name.clone(),
-                vision: v.name.clone(),
-                slip: s.name.clone(),
-                grasp: g.name.clone(),
-                actuator: a.name.clone(),
-                arm: arm.name.clone(),
-            },
             entries: Entries {
+                world: w.clone(),
+                camera: c.clone(),
+                vision: v.clone(),
                 slip: s.clone(),
                 grasp: g.clone(),
                 arm: arm.clone(),
@@ -388,98 +356,132 @@ pub struct FrameTrace {
     pub damage: f32,
 }
 
-/// A message between two entries of the graph, on its way.
+/// A graph process on the virtual clock, its type erased: what [`Cell`] steps.
+trait Stepper {
+    fn step(
+        &mut self,
+        wake: Wake,
+        now_ns: u64,
+        inbox: &mut Mailbox,
+        out: &mut Sent,
+    ) -> Result<runtime::Flow, runtime::contract::StepError>;
+    fn ports(&self) -> Ports;
+    fn as_any(&self) -> &dyn Any;
+}
+
+impl<P: Process + 'static> Stepper for P {
+    fn step(
+        &mut self,
+        wake: Wake,
+        now_ns: u64,
+        inbox: &mut Mailbox,
+        out: &mut Sent,
+    ) -> Result<runtime::Flow, runtime::contract::StepError> {
+        Process::step(self, wake, now_ns, inbox, out)
+    }
+    fn ports(&self) -> Ports {
+        P::PORTS
+    }
+    fn as_any(&self) -> &dyn Any {
+        self
+    }
+}
+
+/// How a graph entry is released on the virtual clock, as the realtime executor releases it.
 #[derive(Debug, Clone, Copy)]
-enum Msg {
-    ToGrasp(Input),
-    ToActuator(GripCommand),
-    ToArm(ArmCommand),
-    PhaseToSlip(PhaseEvent),
-    PhaseToVision(PhaseEvent),
-    VisionTightened,
+enum Timing {
+    /// At every multiple of the period; a waking input between releases is a [`Wake::Input`].
+    Periodic { period_ns: u64 },
+    /// By any waking input ([`Wake::Release`]); [`Wake::Late`] when none came for `deadline`.
+    Triggered { deadline_ns: Option<u64> },
 }
 
-/// The lanes a message travels: one per (topic, receiving entry). A lane delivers in order, as
-/// an iceoryx2 subscriber does, so a drawn delay never lets a message overtake its
-/// predecessor.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Lane {
-    SlipToGrasp,
-    ArmToGrasp,
-    ActuatorToGrasp,
-    VisionToGrasp,
-    GripToActuator,
-    ArmCommandToArm,
-    PhaseToSlip,
-    PhaseToVision,
-    GripToVision,
+/// One graph entry on the virtual clock.
+struct Node {
+    spec: ProcessSpec,
+    process: Box<dyn Stepper>,
+    inbox: Mailbox,
+    timing: Timing,
+    /// Virtual time of its last release.
+    released_ns: u64,
 }
 
-const LANES: usize = 9;
+impl Node {
+    fn new<P: Process + 'static>(process: P, spec: &ProcessSpec, physics_ns: u64) -> Result<Node> {
+        let timing = match spec.release {
+            Release::Periodic(d) => {
+                let period_ns = d.as_nanos() as u64;
+                if period_ns == 0 || !period_ns.is_multiple_of(physics_ns) {
+                    bail!(
+                        "process \"{}\": its period ({period_ns} ns) is not a multiple of the world's ({physics_ns} ns)",
+                        spec.name
+                    );
+                }
+                Timing::Periodic { period_ns }
+            }
+            _ => Timing::Triggered {
+                deadline_ns: process.release_deadline(spec).map(|d| d.as_nanos() as u64),
+            },
+        };
+        Ok(Node {
+            spec: spec.clone(),
+            process: Box::new(process),
+            inbox: Mailbox::with_capacity(16),
+            timing,
+            released_ns: 0,
+        })
+    }
 
-impl Msg {
-    fn lane(&self) -> Lane {
-        match self {
-            Msg::ToGrasp(Input::Slip(_)) => Lane::SlipToGrasp,
-            Msg::ToGrasp(Input::Arm(_)) => Lane::ArmToGrasp,
-            Msg::ToGrasp(Input::Actuator(_)) => Lane::ActuatorToGrasp,
-            Msg::ToGrasp(_) => Lane::VisionToGrasp,
-            Msg::ToActuator(_) => Lane::GripToActuator,
-            Msg::ToArm(_) => Lane::ArmCommandToArm,
-            Msg::PhaseToSlip(_) => Lane::PhaseToSlip,
-            Msg::PhaseToVision(_) => Lane::PhaseToVision,
-            Msg::VisionTightened => Lane::GripToVision,
-        }
+    /// Whether a message on `topic` wakes the entry (its declared port says so).
+    fn woken_by(&self, topic: &str) -> bool {
+        self.process
+            .ports()
+            .inputs
+            .iter()
+            .any(|p| p.topic.name == topic && p.wakes)
+    }
+
+    fn get<P: 'static>(&self) -> Option<&P> {
+        self.process.as_any().downcast_ref::<P>()
     }
 }
 
-impl Lane {
-    /// The topic and the receiving entry, whose measured hop the lane's delay is drawn from.
-    fn hop<'a>(&self, n: &'a Names) -> (&'static str, &'a str) {
-        match self {
-            Lane::SlipToGrasp => (service::SLIP_STATE.name, &n.grasp),
-            Lane::ArmToGrasp => (service::ARM_STATE.name, &n.grasp),
-            Lane::ActuatorToGrasp => (service::ACTUATOR_STATE.name, &n.grasp),
-            Lane::VisionToGrasp => (service::VISION_EVENT.name, &n.grasp),
-            Lane::GripToActuator => (service::GRIP_COMMAND.name, &n.actuator),
-            Lane::ArmCommandToArm => (service::ARM_COMMAND.name, &n.arm),
-            Lane::PhaseToSlip => (service::PHASE.name, &n.slip),
-            Lane::PhaseToVision => (service::PHASE.name, &n.vision),
-            Lane::GripToVision => (service::GRIP_COMMAND.name, &n.vision),
-        }
-    }
+/// What travels from one entry to another.
+enum Payload {
+    Message(&'static str, AnyMessage),
+    Frame(&'static str, FrameHeader, Vec<u8>),
 }
 
-/// The virtual cell.
+/// A message on its way to entry `to`, due at `due_ns`.
+struct InFlight {
+    due_ns: u64,
+    /// Send order, so that messages due at the same time arrive in the order they were sent.
+    order: u64,
+    to: usize,
+    payload: Payload,
+}
+
+/// The virtual cell: the graph's contract processes stepped on one virtual clock, every message
+/// routed to the entries whose graph inputs list its topic.
 pub struct Cell {
     cfg: CellConfig,
-    world: World,
-    vision: Option<Vision>,
-    /// Paper 002's collision watch (when `vision.collision_every` > 0).
-    watch: Option<ApproachWatch>,
-    slip: Slip,
-    grasp: Grasp,
-    arm: Arm,
-    arm_inbox: Mailbox,
-    tactile: Tactile,
-    tactile_inbox: Mailbox,
-    /// What waits for the slip and grasp processes; what the last contract step sent.
-    slip_inbox: Mailbox,
-    grasp_inbox: Mailbox,
+    nodes: Vec<Node>,
+    /// Which nodes are the world, the grasp machine, the actuator and vision.
+    world: usize,
+    grasp: usize,
+    actuator: usize,
+    vision: Option<usize>,
+    /// For each node, the (topic, receiving node) routes of its outputs.
+    routes: Vec<Vec<(&'static str, usize)>>,
     sent: Sent,
-    actuator: Actuator,
-    actuator_inbox: Mailbox,
     delays: Sampler,
-    frame: Vec<u8>,
-    packed: Vec<u8>,
-    header: FrameHeader,
-    frame_due_ns: Option<u64>,
-    vision_phase: Phase,
-    queue: Vec<(u64, Msg)>,
-    /// Due time of the last message put on each lane.
-    lane_due_ns: [u64; LANES],
-    last_grip: Option<GripCommand>,
-    frame_seq: u64,
+    queue: Vec<InFlight>,
+    sent_total: u64,
+    /// Due time of the last message on each (topic, receiver) lane: a lane delivers in order,
+    /// as an iceoryx2 subscriber does, so a drawn delay never lets a message overtake another.
+    lane_due_ns: Vec<(&'static str, usize, u64)>,
+    /// Pixel buffers of frames delivered, reused.
+    spare_frames: Vec<Vec<u8>>,
     trace: Option<Vec<FrameTrace>>,
     stop_index: Option<u32>,
     stop_grip_n: f32,
@@ -500,67 +502,104 @@ impl Cell {
         cfg.grasp
             .validate()
             .map_err(|e| anyhow!("grasp params: {e}"))?;
-        let (w, h) = (cfg.camera.width_px, cfg.camera.height_px);
-        let vision = if cfg.sensing.vision() {
-            if (w, h) != (cfg.vision.width_px, cfg.vision.height_px) {
-                return Err(anyhow!(
-                    "vision is configured for {}×{} px but the camera renders {}×{}",
-                    cfg.vision.width_px,
-                    cfg.vision.height_px,
-                    w,
-                    h
-                ));
-            }
-            Some(Vision::new(&cfg.vision).context("vision params")?)
-        } else {
-            None
+        if cfg.sensing.vision()
+            && (cfg.camera.width_px, cfg.camera.height_px)
+                != (cfg.vision.width_px, cfg.vision.height_px)
+        {
+            bail!(
+                "vision is configured for {}×{} px but the camera renders {}×{}",
+                cfg.vision.width_px,
+                cfg.vision.height_px,
+                cfg.camera.width_px,
+                cfg.camera.height_px
+            );
+        }
+        let e = &cfg.entries;
+        let tick = cfg.periods.physics_ns;
+        let at = |spec: &ProcessSpec, err: &dyn std::fmt::Display| {
+            anyhow!("process \"{}\": {err}", spec.name)
         };
-        let watch = match vision.as_ref() {
-            Some(v) if cfg.vision.collision_every > 0 => Some(
-                ApproachWatch::new(
-                    &CollisionParams::for_width(cfg.vision.width_px),
-                    cfg.vision.collision_every,
-                    v,
-                )
-                .context("collision watch")?,
-            ),
-            _ => None,
-        };
-        let stride = w * PixelFormat::Bgr8.bytes_per_pixel();
-        let mut header = FrameHeader::zeroed();
-        header.width_px = w;
-        header.height_px = h;
-        header.stride_bytes = stride;
-        header.pixel_format = PixelFormat::Bgr8.code();
+        // The graph's order: its entries release in it when they fall on the same tick.
+        let mut nodes = vec![Node::new(
+            WorldProcess::presenting(&cfg.world, &cfg.object, cfg.world_publish_hz),
+            &e.world,
+            tick,
+        )?];
+        let mut vision = None;
+        if cfg.sensing.vision() {
+            nodes.push(Node::new(
+                Camera::new(&cfg.camera, &e.camera).map_err(|x| at(&e.camera, &x))?,
+                &e.camera,
+                tick,
+            )?);
+            vision = Some(nodes.len());
+            nodes.push(Node::new(
+                VisionProcess::new(&cfg.vision, &e.vision).map_err(|x| at(&e.vision, &x))?,
+                &e.vision,
+                tick,
+            )?);
+        }
+        if cfg.sensing.tactile() {
+            nodes.push(Node::new(
+                Tactile::new(&cfg.tactile, &e.tactile).map_err(|x| at(&e.tactile, &x))?,
+                &e.tactile,
+                tick,
+            )?);
+            nodes.push(Node::new(
+                Slip::new(&cfg.slip, &e.slip).map_err(|x| at(&e.slip, &x))?,
+                &e.slip,
+                tick,
+            )?);
+        }
+        let grasp = nodes.len();
+        nodes.push(Node::new(
+            Grasp::new(&cfg.grasp, &e.grasp).map_err(|x| at(&e.grasp, &x))?,
+            &e.grasp,
+            tick,
+        )?);
+        let actuator = nodes.len();
+        nodes.push(Node::new(
+            Actuator::new(&cfg.actuator, &e.actuator).map_err(|x| at(&e.actuator, &x))?,
+            &e.actuator,
+            tick,
+        )?);
+        nodes.push(Node::new(
+            Arm::new(&cfg.arm, &e.arm).map_err(|x| at(&e.arm, &x))?,
+            &e.arm,
+            tick,
+        )?);
+        let routes = nodes
+            .iter()
+            .map(|from| {
+                from.process
+                    .ports()
+                    .outputs
+                    .iter()
+                    .flat_map(|out| {
+                        nodes.iter().enumerate().filter_map(move |(j, to)| {
+                            to.spec
+                                .inputs
+                                .iter()
+                                .any(|i| i.topic == *out)
+                                .then_some((out.name, j))
+                        })
+                    })
+                    .collect()
+            })
+            .collect();
         Ok(Cell {
-            world: World::new(&cfg.world, &cfg.object),
+            nodes,
+            world: 0,
+            grasp,
+            actuator,
             vision,
-            watch,
-            slip: Slip::new(&cfg.slip, &cfg.entries.slip)
-                .map_err(|e| anyhow!("slip params: {e}"))?,
-            grasp: Grasp::new(&cfg.grasp, &cfg.entries.grasp)
-                .map_err(|e| anyhow!("grasp params: {e}"))?,
-            arm: Arm::new(&cfg.arm, &cfg.entries.arm).map_err(|e| anyhow!("arm: {e}"))?,
-            arm_inbox: Mailbox::with_capacity(8),
-            tactile: Tactile::new(&cfg.tactile, &cfg.entries.tactile)
-                .map_err(|e| anyhow!("tactile: {e}"))?,
-            tactile_inbox: Mailbox::with_capacity(4),
-            slip_inbox: Mailbox::with_capacity(8),
-            grasp_inbox: Mailbox::with_capacity(16),
+            routes,
             sent: Sent::with_capacity(8),
-            actuator: Actuator::new(&cfg.actuator, &cfg.entries.actuator)
-                .map_err(|e| anyhow!("actuator: {e}"))?,
-            actuator_inbox: Mailbox::with_capacity(4),
             delays: Sampler::new(cfg.delays.clone(), cfg.world.seed, UNMEASURED_HOP_NS),
-            frame: vec![0; stride as usize * h as usize],
-            packed: Vec::new(),
-            header,
-            frame_due_ns: None,
-            vision_phase: Phase::Idle,
             queue: Vec::with_capacity(64),
-            lane_due_ns: [0; LANES],
-            last_grip: None,
-            frame_seq: 0,
+            sent_total: 0,
+            lane_due_ns: Vec::with_capacity(32),
+            spare_frames: Vec::new(),
             trace: None,
             stop_index: None,
             stop_grip_n: 0.0,
@@ -589,79 +628,46 @@ impl Cell {
         self.trace.as_deref().unwrap_or(&[])
     }
 
-    /// How long vision takes from a frame's capture to its events: the camera's measured
-    /// capture → `camera/frame` hop (rendering) plus vision's measured `camera/frame → vision →
-    /// vision/event` hop (its indexes, and the collision watch on the frames it runs on; the
-    /// `vision/indexes` hop where no event was measured); one frame period (rounded down to the
-    /// clock tick, so vision keeps up with the camera) when the graph has no delay model.
-    fn vision_latency_ns(&mut self) -> u64 {
-        let n = self.cfg.names.clone();
-        let frame = service::CAMERA_FRAME.name;
-        let compute = self
-            .delays
-            .draw_exact(frame, &n.vision, service::VISION_EVENT.name)
-            .or_else(|| {
-                self.delays
-                    .draw_exact(frame, &n.vision, service::VISION_INDEXES.name)
-            });
-        match compute {
-            Some(c) => {
-                c + self
-                    .delays
-                    .draw_exact(crate::delays::CAPTURE, &n.camera, frame)
-                    .unwrap_or(0)
-            }
-            None => {
-                let tick = self.cfg.periods.physics_ns;
-                self.cfg.periods.frame_ns / tick * tick
-            }
-        }
+    fn world(&self) -> &WorldProcess {
+        self.nodes[self.world]
+            .get::<WorldProcess>()
+            .expect("node 0 is the world")
     }
 
-    /// What a message of `lane` waited before its sender published it, beyond the sender's
-    /// step: for a slip state, the sampler's capture → `tactile/sample` and the regulator's
-    /// `tactile/sample → slip → slip/state` hops, measured; 0 for every other lane.
-    fn upstream_ns(&mut self, lane: Lane) -> u64 {
-        if lane != Lane::SlipToGrasp {
-            return 0;
-        }
-        let n = self.cfg.names.clone();
-        let sample = service::TACTILE_SAMPLE.name;
-        self.delays
-            .draw_exact(crate::delays::CAPTURE, &n.tactile, sample)
-            .unwrap_or(0)
-            + self
-                .delays
-                .draw_exact(sample, &n.slip, service::SLIP_STATE.name)
-                .unwrap_or(0)
+    fn machine(&self) -> &grasp::GraspMachine {
+        self.nodes[self.grasp]
+            .get::<Grasp>()
+            .expect("the grasp node is a Grasp")
+            .machine()
     }
 
     /// Runs one pick-and-place until the end of the trajectory (the grasp machine enters
     /// `Place`), a failed grasp, or the timeout, and judges it from the ground truth.
     pub fn run_pick(&mut self) -> Result<PickOutcome> {
-        let p = self.cfg.periods;
-        let mut next_frame_ns = 0u64;
+        let tick = self.cfg.periods.physics_ns;
+        let mut now = 0u64;
         let mut reached_end = false;
         loop {
-            let now = self.world.now_ns();
             self.deliver(now)?;
-            self.periodic(now)?;
-            if self.vision.is_some() {
-                if self.frame_due_ns.is_some_and(|due| due <= now) {
-                    self.frame_due_ns = None;
-                    self.process_frame(now)?;
-                }
-                if now >= next_frame_ns && self.frame_due_ns.is_none() {
-                    self.capture(now)?;
-                    let latency = self.vision_latency_ns();
-                    self.frame_due_ns = Some(now + latency);
-                    next_frame_ns += p.frame_ns;
-                } else if now >= next_frame_ns {
-                    // Vision is still busy: the camera's frame is overwritten by the next one.
-                    next_frame_ns += p.frame_ns;
+            for i in 0..self.nodes.len() {
+                let due = match self.nodes[i].timing {
+                    Timing::Periodic { period_ns } => {
+                        now.is_multiple_of(period_ns).then_some(Wake::Release)
+                    }
+                    Timing::Triggered {
+                        deadline_ns: Some(d),
+                    } => (now >= self.nodes[i].released_ns + d).then_some(Wake::Late),
+                    Timing::Triggered { deadline_ns: None } => None,
+                };
+                if let Some(wake) = due {
+                    self.step(i, wake, now)?;
+                    self.deliver(now)?;
                 }
             }
-            match self.grasp.machine().phase() {
+            if self.world().world().truth().flags & WorldTruth::HELD != 0 {
+                self.held_seen = true;
+            }
+            match self.machine().phase() {
                 Phase::Place | Phase::Release => {
                     reached_end = true;
                     break;
@@ -672,11 +678,11 @@ impl Cell {
             if now >= self.cfg.timeout_ns {
                 break;
             }
-            self.world.advance(p.physics_ns);
+            now += tick;
         }
-        let t = self.world.truth();
+        let t = self.world().world().truth();
         let flag = |bit| t.flags & bit != 0;
-        let counts = self.grasp.machine().counts();
+        let counts = self.machine().counts();
         Ok(PickOutcome {
             success: crate::job::judge(reached_end, self.held_seen, flag(WorldTruth::DROPPED)),
             damaged: flag(WorldTruth::DAMAGED),
@@ -688,7 +694,7 @@ impl Cell {
             slips_corrected: counts.vision_tightenings + counts.tactile_tightenings,
             stop_index: self.stop_index,
             stop_grip_n: self.stop_grip_n,
-            duration_s: self.world.now_ns() as f64 * 1e-9,
+            duration_s: self.world().world().now_ns() as f64 * 1e-9,
             reached_end,
             corrections: counts.corrections,
             corrections_applied: self.applied_ns.len() as u32,
@@ -705,77 +711,148 @@ impl Cell {
         })
     }
 
-    /// Puts `msg` on its lane, due after the delay its hop takes (never before the lane's
-    /// previous message).
-    fn send(&mut self, now: u64, msg: Msg) {
-        let lane = msg.lane();
-        let (topic, process) = lane.hop(&self.cfg.names);
-        let process = process.to_string();
-        let upstream = self.upstream_ns(lane);
-        let due = (now + upstream + self.delays.draw(topic, &process))
-            .max(self.lane_due_ns[lane as usize]);
-        self.lane_due_ns[lane as usize] = due;
-        self.queue.push((due, msg));
-    }
-
-    /// Delivers every message due by `now`, oldest first.
-    fn deliver(&mut self, now: u64) -> Result<()> {
-        while let Some(i) = self
-            .queue
-            .iter()
-            .enumerate()
-            .filter(|(_, (due, _))| *due <= now)
-            .min_by_key(|(_, (due, _))| *due)
-            .map(|(i, _)| i)
-        {
-            let (_, msg) = self.queue.remove(i);
-            match msg {
-                Msg::ToGrasp(input) => {
-                    let (topic, msg) = match input {
-                        Input::Slip(m) => (service::SLIP_STATE, m.wrap()),
-                        Input::Arm(m) => (service::ARM_STATE, m.wrap()),
-                        Input::Actuator(m) => (service::ACTUATOR_STATE, m.wrap()),
-                        Input::Vision(m) => (service::VISION_EVENT, m.wrap()),
-                        Input::Tick | Input::SafeHold => continue,
-                    };
-                    self.grasp_inbox.deliver(topic.name, msg);
-                    self.step_grasp(Wake::Input, now)?;
+    /// Releases node `i` at `now`, then routes what it sent.
+    fn step(&mut self, i: usize, wake: Wake, now: u64) -> Result<()> {
+        if wake != Wake::Input {
+            self.nodes[i].released_ns = now;
+        }
+        self.sent.begin(now);
+        let node = &mut self.nodes[i];
+        node.process
+            .step(wake, now, &mut node.inbox, &mut self.sent)
+            .map_err(|e| anyhow!("{}: {e}", node.spec.name))?;
+        self.observe(i)?;
+        for k in 0..self.sent.messages.len() {
+            let (topic, msg) = self.sent.messages[k];
+            for r in 0..self.routes[i].len() {
+                let (t, to) = self.routes[i][r];
+                if t == topic {
+                    let due = self.due(i, topic, to, now);
+                    self.push(due, to, Payload::Message(topic, msg));
                 }
-                Msg::ToActuator(cmd) => self.actuator_cycle(Some(cmd), now)?,
-                Msg::ToArm(cmd) => {
-                    self.arm_inbox
-                        .deliver(service::ARM_COMMAND.name, cmd.wrap());
-                    self.step_arm(Wake::Input, now)?;
-                }
-                Msg::PhaseToSlip(event) => {
-                    self.slip_inbox.deliver(service::PHASE.name, event.wrap());
-                    self.step_slip(now)?;
-                }
-                Msg::PhaseToVision(event) => {
-                    if let Ok(to) = Phase::try_from(event.to) {
-                        self.vision_phase = to;
-                    }
-                }
-                Msg::VisionTightened => {
-                    if let Some(v) = self.vision.as_mut() {
-                        v.tightened();
-                    }
+            }
+        }
+        for k in 0..self.sent.frames.len() {
+            let (topic, header) = self.sent.frames[k];
+            for r in 0..self.routes[i].len() {
+                let (t, to) = self.routes[i][r];
+                // A reader still busy with the frame before (it is on its way) does not see
+                // this one: a frame topic keeps no backlog.
+                let busy = self.queue.iter().any(|m| {
+                    m.to == to && matches!(m.payload, Payload::Frame(ft, ..) if ft == topic)
+                });
+                if t == topic && !busy {
+                    let due = self.due(i, topic, to, now);
+                    let mut pixels = self.spare_frames.pop().unwrap_or_default();
+                    pixels.clear();
+                    pixels.extend_from_slice(&self.sent.pixels);
+                    self.push(due, to, Payload::Frame(topic, header, pixels));
                 }
             }
         }
         Ok(())
     }
 
-    /// One grasp step through the process contract; what it sent goes on its lanes.
-    fn step_grasp(&mut self, wake: Wake, now: u64) -> Result<()> {
-        self.sent.begin(now);
-        self.grasp
-            .step(wake, now, &mut self.grasp_inbox, &mut self.sent)
-            .map_err(|e| anyhow!("grasp: {e}"))?;
-        for i in 0..self.sent.messages.len() {
-            let (topic, msg) = self.sent.messages[i];
-            match msg {
-                AnyMessage::PhaseEvent(e) => {
+    /// When a message of `topic` that entry `from` sent at `now` reaches entry `to`: after the
+    /// sender's measured capture → publish time when it is a periodic source that measured one,
+    /// plus the receiver's measured response to the topic when the topic wakes it (an input
+    /// read only at the receiver's releases is in shared memory as soon as it is published);
+    /// never before the lane's previous message.
+    fn due(&mut self, from: usize, topic: &'static str, to: usize, now: u64) -> u64 {
+        let source = match self.nodes[from].timing {
+            Timing::Periodic { .. } => self
+                .delays
+                .draw_exact(crate::delays::CAPTURE, &self.nodes[from].spec.name, topic)
+                .unwrap_or(0),
+            Timing::Triggered { .. } => 0,
+        };
+        let response = if self.nodes[to].woken_by(topic) {
+            self.delays.draw(topic, &self.nodes[to].spec.name)
+        } else {
+            0
+        };
+        let mut due = now + source + response;
+        match self
+            .lane_due_ns
+            .iter_mut()
+            .find(|(t, j, _)| *t == topic && *j == to)
+        {
+            Some((_, _, last)) => {
+                due = due.max(*last);
+                *last = due;
+            }
+            None => self.lane_due_ns.push((topic, to, due)),
+        }
+        due
+    }
+
+    fn push(&mut self, due_ns: u64, to: usize, payload: Payload) {
+        self.sent_total += 1;
+        self.queue.push(InFlight {
+            due_ns,
+            order: self.sent_total,
+            to,
+            payload,
+        });
+    }
+
+    /// Delivers every message due by `now`, oldest first, releasing each receiver its message
+    /// wakes; what those steps send at no delay arrives in the same pass.
+    fn deliver(&mut self, now: u64) -> Result<()> {
+        while let Some(k) = self
+            .queue
+            .iter()
+            .enumerate()
+            .filter(|(_, m)| m.due_ns <= now)
+            .min_by_key(|(_, m)| (m.due_ns, m.order))
+            .map(|(k, _)| k)
+        {
+            let m = self.queue.swap_remove(k);
+            let to = m.to;
+            let topic = match m.payload {
+                Payload::Message(topic, msg) => {
+                    if to == self.actuator {
+                        self.count_applied(&msg, now);
+                    }
+                    self.nodes[to].inbox.deliver(topic, msg);
+                    topic
+                }
+                Payload::Frame(topic, header, pixels) => {
+                    self.nodes[to].inbox.deliver_frame(topic, header, &pixels);
+                    self.spare_frames.push(pixels);
+                    topic
+                }
+            };
+            if self.nodes[to].woken_by(topic) {
+                let wake = match self.nodes[to].timing {
+                    Timing::Periodic { .. } => Wake::Input,
+                    Timing::Triggered { .. } => Wake::Release,
+                };
+                self.step(to, wake, now)?;
+            }
+        }
+        Ok(())
+    }
+
+    /// A slip-caused grip command reaching the actuator: its capture → applied latency (a
+    /// refresh of the same command carries the same origin and is counted once).
+    fn count_applied(&mut self, msg: &AnyMessage, now: u64) {
+        if let AnyMessage::GripCommand(c) = msg
+            && (c.cause == CommandCause::TactileSlip.code()
+                || c.cause == CommandCause::VisionSlip.code())
+            && self.applied_origin_ns != Some(c.stamp.origin_ns)
+        {
+            self.applied_origin_ns = Some(c.stamp.origin_ns);
+            self.applied_ns.push(now.saturating_sub(c.stamp.origin_ns));
+        }
+    }
+
+    /// What the harness reads from a step's outputs: the grasp machine's phases, the index
+    /// that stopped the closing, and (when traced) vision's indexes beside the ground truth.
+    fn observe(&mut self, i: usize) -> Result<()> {
+        if i == self.grasp {
+            for (_, msg) in &self.sent.messages {
+                if let AnyMessage::PhaseEvent(e) = msg {
                     if let Ok(to) = Phase::try_from(e.to) {
                         self.phases.push(to);
                     }
@@ -783,208 +860,35 @@ impl Cell {
                         self.stop_index = Some(e.reason);
                         self.stop_grip_n = e.grip_n;
                     }
-                    self.send(now, Msg::PhaseToSlip(e));
-                    if self.vision.is_some() {
-                        self.send(now, Msg::PhaseToVision(e));
-                    }
-                }
-                AnyMessage::GripCommand(g) => {
-                    self.last_grip = Some(g);
-                    if g.cause == CommandCause::VisionSlip.code() {
-                        self.send(now, Msg::VisionTightened);
-                    }
-                    self.send(now, Msg::ToActuator(g));
-                }
-                AnyMessage::ArmCommand(a) => self.send(now, Msg::ToArm(a)),
-                other => bail!("grasp sent a {} on {topic}", other.type_name()),
-            }
-        }
-        Ok(())
-    }
-
-    /// One arm step through the process contract: what it passes on `world/arm_drive` moves
-    /// the world's arm at once (the world process reads its drive every physics step), its
-    /// `arm/state` goes to grasp.
-    fn step_arm(&mut self, wake: Wake, now: u64) -> Result<()> {
-        self.sent.begin(now);
-        self.arm
-            .step(wake, now, &mut self.arm_inbox, &mut self.sent)
-            .map_err(|e| anyhow!("arm: {e}"))?;
-        for i in 0..self.sent.messages.len() {
-            match self.sent.messages[i] {
-                (_, AnyMessage::ArmCommand(c)) => {
-                    self.world.apply_arm(&c);
-                }
-                (_, AnyMessage::ArmState(s)) => self.send(now, Msg::ToGrasp(Input::Arm(s))),
-                (topic, other) => bail!("arm sent a {} on {topic}", other.type_name()),
-            }
-        }
-        Ok(())
-    }
-
-    /// One slip step through the process contract; its states go to grasp when the cell
-    /// senses by touch.
-    fn step_slip(&mut self, now: u64) -> Result<()> {
-        self.sent.begin(now);
-        self.slip
-            .step(Wake::Release, now, &mut self.slip_inbox, &mut self.sent)
-            .map_err(|e| anyhow!("slip: {e}"))?;
-        for i in 0..self.sent.messages.len() {
-            if let (_, AnyMessage::SlipState(state)) = self.sent.messages[i]
-                && self.cfg.sensing.tactile()
-            {
-                self.send(now, Msg::ToGrasp(Input::Slip(state)));
-            }
-        }
-        Ok(())
-    }
-
-    /// The periodic releases due at `now`, each at its entry's period: the tactile sample →
-    /// slip, the arm's state, the grasp tick and command refresh, the actuator's servo cycle;
-    /// and the ground truth watch at every tick.
-    fn periodic(&mut self, now: u64) -> Result<()> {
-        let p = self.cfg.periods;
-        if now.is_multiple_of(p.tactile_ns) {
-            // The world's forces as the world process publishes them on `world/tactile`; the
-            // sampler takes the newest at its release.
-            let mut world = TactileSample::zeroed();
-            world.stamp = Stamp::captured_at(now);
-            let n = self.world.tactile(&mut world.force_n);
-            world.n_tactels = n as u32;
-            self.tactile_inbox
-                .deliver(service::WORLD_TACTILE.name, world.wrap());
-            self.sent.begin(now);
-            self.tactile
-                .step(Wake::Release, now, &mut self.tactile_inbox, &mut self.sent)
-                .map_err(|e| anyhow!("tactile: {e}"))?;
-            for i in 0..self.sent.messages.len() {
-                if let (topic, AnyMessage::TactileSample(s)) = self.sent.messages[i] {
-                    self.slip_inbox.deliver(topic, s.wrap());
                 }
             }
-            if !self.slip_inbox.is_empty() {
-                self.step_slip(now)?;
-            }
         }
-        if now.is_multiple_of(p.arm_ns) {
-            let arm: ArmState = self.world.arm_state();
-            self.arm_inbox
-                .deliver(service::WORLD_ARM_STATE.name, arm.wrap());
-            self.step_arm(Wake::Release, now)?;
-        }
-        if now.is_multiple_of(p.grasp_ns) {
-            self.step_grasp(Wake::Release, now)?;
-            if let Some(g) = self.last_grip
-                && self
-                    .queue
-                    .iter()
-                    .all(|(_, m)| !matches!(m, Msg::ToActuator(_)))
-            {
-                self.send(now, Msg::ToActuator(g));
-            }
-        }
-        if now.is_multiple_of(p.actuator_ns) {
-            self.actuator_cycle(None, now)?;
-        }
-        if self.world.truth().flags & WorldTruth::HELD != 0 {
-            self.held_seen = true;
-        }
-        Ok(())
-    }
-
-    /// One servo cycle of the actuator process: the world's hand state and the command (if
-    /// one came) in, the drive into the world, the state back to grasp.
-    fn actuator_cycle(&mut self, command: Option<GripCommand>, now: u64) -> Result<()> {
-        if let Some(c) = command
-            && (c.cause == CommandCause::TactileSlip.code()
-                || c.cause == CommandCause::VisionSlip.code())
-            && self.applied_origin_ns != Some(c.stamp.origin_ns)
+        if Some(i) == self.vision
+            && let Some(trace) = self.trace.as_mut()
         {
-            // A refresh of the same command carries the same origin: counted once.
-            self.applied_origin_ns = Some(c.stamp.origin_ns);
-            self.applied_ns.push(now.saturating_sub(c.stamp.origin_ns));
-        }
-        let reading = self.world.hand_state();
-        self.actuator_inbox
-            .deliver(service::WORLD_HAND_STATE.name, reading.wrap());
-        if let Some(c) = command {
-            self.actuator_inbox
-                .deliver(service::GRIP_COMMAND.name, c.wrap());
-        }
-        self.sent.begin(now);
-        self.actuator
-            .step(Wake::Release, now, &mut self.actuator_inbox, &mut self.sent)
-            .map_err(|e| anyhow!("actuator: {e}"))?;
-        let mut state = None;
-        for i in 0..self.sent.messages.len() {
-            match self.sent.messages[i] {
-                (_, AnyMessage::GripCommand(drive)) => {
-                    self.world.apply_grip(&drive);
+            let phase = self.nodes[i]
+                .get::<VisionProcess>()
+                .map_or(Phase::Idle, VisionProcess::phase);
+            let t = self.nodes[self.world]
+                .get::<WorldProcess>()
+                .expect("node 0 is the world")
+                .world()
+                .truth();
+            for (_, msg) in &self.sent.messages {
+                if let AnyMessage::VisionIndexes(ix) = msg {
+                    trace.push(FrameTrace {
+                        t_ns: ix.stamp.origin_ns,
+                        phase,
+                        ifg: ix.ifg,
+                        overlap_px: ix.overlap_px,
+                        l_diff_px: ix.l_diff_px,
+                        h_diff_px: ix.h_diff_px,
+                        object_area_px: ix.object_area_px,
+                        force_n: t.force_n,
+                        damage: t.damage,
+                    });
                 }
-                (_, AnyMessage::ActuatorState(s)) => state = Some(s),
-                (topic, other) => bail!("the actuator sent a {} on {topic}", other.type_name()),
             }
-        }
-        let Some(state) = state else {
-            bail!("the actuator's cycle sent no actuator/state");
-        };
-        self.send(now, Msg::ToGrasp(Input::Actuator(state)));
-        Ok(())
-    }
-
-    fn capture(&mut self, now: u64) -> Result<()> {
-        let scene = self.world.scene();
-        let h = &mut self.header;
-        self.frame_seq += 1;
-        h.stamp = Stamp {
-            seq: self.frame_seq,
-            ..Stamp::captured_at(now)
-        };
-        h.frame_index = self.frame_seq - 1;
-        world::render::render(
-            &scene,
-            &mut self.frame,
-            h.width_px,
-            h.height_px,
-            h.stride_bytes,
-            PixelFormat::Bgr8,
-        )
-        .map_err(|e| anyhow!("render: {e}"))?;
-        Ok(())
-    }
-
-    fn process_frame(&mut self, now: u64) -> Result<()> {
-        let Some(vision) = self.vision.as_mut() else {
-            return Ok(());
-        };
-        vision
-            .check_header(&self.header, self.frame.len())
-            .map_err(|e| anyhow!("frame: {e}"))?;
-        let mat = vision::frame_view(&self.header, &self.frame, &mut self.packed)?;
-        let out = vision.step(&mat, &self.header, now, self.vision_phase)?;
-        let collision = match self.watch.as_mut() {
-            Some(w) => w.step(&mat, vision, &out.indexes, self.vision_phase)?,
-            None => None,
-        };
-        drop(mat);
-        if let Some(trace) = self.trace.as_mut() {
-            let t = self.world.truth();
-            let i = out.indexes;
-            trace.push(FrameTrace {
-                t_ns: self.header.stamp.origin_ns,
-                phase: self.vision_phase,
-                ifg: i.ifg,
-                overlap_px: i.overlap_px,
-                l_diff_px: i.l_diff_px,
-                h_diff_px: i.h_diff_px,
-                object_area_px: i.object_area_px,
-                force_n: t.force_n,
-                damage: t.damage,
-            });
-        }
-        let events: Vec<_> = out.events().iter().copied().chain(collision).collect();
-        for e in events {
-            self.send(now, Msg::ToGrasp(Input::Vision(e)));
         }
         Ok(())
     }
@@ -1195,6 +1099,72 @@ pub(crate) mod tests {
             }
         }
         assert!(found.is_empty(), "calibration in lockstep.rs: {found:?}");
+    }
+
+    /// (sender, topic, receiver) of every route of a cell.
+    fn routes(cell: &Cell) -> Vec<(String, &'static str, String)> {
+        let mut r = Vec::new();
+        for (i, out) in cell.routes.iter().enumerate() {
+            for (topic, to) in out {
+                r.push((
+                    cell.nodes[i].spec.name.clone(),
+                    *topic,
+                    cell.nodes[*to].spec.name.clone(),
+                ));
+            }
+        }
+        r
+    }
+
+    #[test]
+    fn the_cell_routes_what_the_graph_lists_and_nothing_else() {
+        let has = |r: &[(String, &str, String)], from: &str, topic: &str, to: &str| {
+            r.iter()
+                .any(|(f, t, x)| f == from && *t == topic && x == to)
+        };
+        let cfg = config("raw_egg_a", Sensing::Both, 1);
+        let r = routes(&Cell::new(&cfg).unwrap());
+        for (from, topic, to) in [
+            ("world", "world/scene", "camera"),
+            ("world", "world/tactile", "tactile"),
+            ("world", "world/hand_state", "actuator"),
+            ("camera", "camera/frame", "vision"),
+            ("grasp", "grasp/grip_command", "actuator"),
+            ("grasp", "grasp/grip_command", "vision"),
+            ("grasp", "grasp/phase", "slip"),
+            ("actuator", "world/hand_drive", "world"),
+            ("arm", "world/arm_drive", "world"),
+        ] {
+            assert!(
+                has(&r, from, topic, to),
+                "no route {from} → {topic} → {to}: {r:?}"
+            );
+        }
+        // The truth goes to the supervisor and the recorder, which the cell does not step.
+        assert!(!r.iter().any(|(_, t, _)| *t == "world/truth"), "{r:?}");
+        // A graph whose vision does not read the grip commands gets no such route.
+        let g = sim_cell();
+        let text = std::fs::read_to_string(&g.path).unwrap();
+        let vision_at = text.find("name = \"vision\"").unwrap();
+        let needle = "service = \"grasp/grip_command\"";
+        let grip_at = vision_at + text[vision_at..].find(needle).unwrap();
+        let input_at = text[..grip_at].rfind("[[process.input]]").unwrap();
+        let edited = format!("{}{}", &text[..input_at], &text[grip_at + needle.len()..]);
+        let g2 = Graph::parse(&g.path, &edited, None, 2).unwrap();
+        let cfg2 = CellConfig::from_graph(&g2, &spec("raw_egg_a"), Sensing::Both, 1).unwrap();
+        let r2 = routes(&Cell::new(&cfg2).unwrap());
+        assert!(!has(&r2, "grasp", "grasp/grip_command", "vision"), "{r2:?}");
+        assert!(
+            has(&r2, "grasp", "grasp/grip_command", "actuator"),
+            "{r2:?}"
+        );
+        // Vision-only sensing steps neither the sampler nor the regulator.
+        let cfg3 = config("raw_egg_a", Sensing::Vision, 1);
+        let r3 = routes(&Cell::new(&cfg3).unwrap());
+        assert!(
+            !r3.iter().any(|(f, _, x)| f == "slip" || x == "tactile"),
+            "{r3:?}"
+        );
     }
 
     #[test]

@@ -96,7 +96,8 @@ enum Command {
 /// The command line's log filter when `RUST_LOG` is not set: the contract processes the
 /// virtual-clock executor steps in this process log each phase and lift at `info`, which the
 /// realtime processes write to their own logs; here they would bury the report.
-const LOG_FILTER: &str = "info,grasp::process=warn,slip::process=warn,arm::process=warn";
+const LOG_FILTER: &str = "info,world::process=warn,camera::process=warn,vision::process=warn,\
+tactile::process=warn,slip::process=warn,grasp::process=warn,actuator::process=warn,arm::process=warn";
 
 fn main() -> ExitCode {
     runtime::process::init_logging_with(LOG_FILTER);

@@ -1,7 +1,8 @@
 //! `deftgrip check` also reads each process's `[process.params]` the way the process will
 //! ([`Graph::checked_params`]), so a misspelt key or an out-of-range value is found before
 //! anything starts, with the same message the process would give. For the processes on the
-//! process contract it also checks the entry's inputs against the ports the process declares.
+//! process contract (all but the recorder) it also checks the entry's inputs and outputs
+//! against the ports the process declares.
 
 use anyhow::{Result, anyhow};
 use runtime::contract::Process;
@@ -21,25 +22,14 @@ pub fn check(graph: &Graph, p: &ProcessSpec) -> Result<bool> {
         "grasp" => contract::<grasp::process::Grasp>(graph, p)?,
         "slip" => contract::<slip::process::Slip>(graph, p)?,
         "arm" => contract::<arm::process::Arm>(graph, p)?,
-        "vision" => {
-            graph.checked_params::<vision::VisionParams>(p)?;
-        }
-        "tactile" => {
-            graph.checked_params::<tactile::TactileParams>(p)?;
-            tactile::process::Tactile::PORTS
-                .check(p)
-                .map_err(|e| anyhow!("{}: {e}", graph.path.display()))?;
-        }
+        "vision" => contract::<vision::process::VisionProcess>(graph, p)?,
+        "tactile" => contract::<tactile::process::Tactile>(graph, p)?,
         "actuator" => contract::<actuator::process::Actuator>(graph, p)?,
         "recorder" => {
             graph.checked_params::<recorder::RecorderParams>(p)?;
         }
-        "world" => {
-            graph.checked_params::<world::params::WorldParams>(p)?;
-        }
-        "camera" => {
-            graph.params::<camera::CameraParams>(p)?;
-        }
+        "world" => contract::<world::process::WorldProcess>(graph, p)?,
+        "camera" => contract::<camera::process::Camera>(graph, p)?,
         _ => return Ok(false),
     }
     Ok(true)

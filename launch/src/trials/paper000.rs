@@ -526,11 +526,10 @@ pub const PREAMBLE: &str = r#"# Paper 000 on the simulated cell
 Kai, Isobe, Pathak, Umeda, *Visual Feedback Control of an Underactuated Hand for Grasping
 Brittle and Soft Foods*, Table I (§IV), reproduced on deftgrip's simulated cell: the cell of
 `launch/graphs/sim-cell.toml`, the graph `deftgrip run` runs, on the virtual-clock executor of
-`launch/src/lockstep.rs` — the same `step` code as the realtime processes (world physics at the
-world's period, camera frames rendered by `world::render` and fed to `vision::Vision::step`,
-`grasp::GraspMachine`, the actuator's `SafetyLayer` between the grasp machine and the hand,
-`slip::Regulator` on the tactile samples), with every params table and period read from the
-graph file.
+`launch/src/lockstep.rs`: the graph's world, camera, vision, grasp, actuator and arm processes
+(and tactile and slip when the grasp senses by touch), each stepped through the process contract
+as the realtime executor steps it, with every params table, period, trigger and route read from
+the graph file.
 
 ## How a trial runs and is judged
 
@@ -539,12 +538,12 @@ graph file.
   friction (σ 5 %), tactile, servo and pixel noise all change with it.
 - Delays are the realtime graph's: each message's delay is drawn from the hop delays measured on
   a realtime run of the graph (`launch/graphs/sim-cell.delays.toml`, written by `deftgrip
-  delays`): a frame's events reach the grasp machine after the camera's render and vision's
-  own hop, a slip state after the sampler's, the regulator's and the grasp's hops. The periods
-  are the graph's (tactile 100 Hz, camera 30 fps, actuator servo cycle 10 ms, grasp 100 Hz).
-- The grasp machine publishes a grip command only on a transition; the cell re-sends the last one
-  at the grasp period, as the grasp process's wiring must, or the actuator's 100 ms command
-  watchdog holds the hand mid-closing.
+  delays`): a source's capture → publish time (the camera's render, the sampler's read, the
+  arm's state) and the receiver's response to each input that wakes it (vision's compute per
+  frame among them); an input read only at the receiver's own releases (the world's states)
+  waits for them. A frame sent while vision is still busy with the one before is not seen. The
+  periods are the graph's (world 1 kHz publishing at 500 Hz, tactile 100 Hz, camera 30 fps,
+  grasp 100 Hz, arm 100 Hz; the actuator is triggered by each command, its servo cycle 10 ms).
 - **e_success**: the object was lifted and not dropped until the end of the P0→P1→P2→P3
   trajectory; **e_damage**: the world's damage reached the food's limit (soft strain or brittle
   break force). Both from the world's ground truth (`WorldTruth`), never from the controller.

@@ -19,6 +19,7 @@
 
 pub mod device;
 pub mod file;
+pub mod process;
 
 use std::path::PathBuf;
 

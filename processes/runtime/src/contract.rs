@@ -18,7 +18,7 @@
 use std::collections::VecDeque;
 
 use shm_types::service::Topic;
-use shm_types::{AnyMessage, Message, ProcessState, RejectReason};
+use shm_types::{AnyMessage, FrameHeader, Message, ProcessState, RejectReason};
 
 use crate::graph::{Invalid, ProcessSpec, Validate};
 
@@ -173,6 +173,17 @@ pub enum StepError {
     Process(String),
 }
 
+/// A frame as a step reads it: its header and its pixels (rows `header.stride_bytes` apart),
+/// borrowed from the executor until the inbox is used again (in shared memory on the realtime
+/// executor: no copy is made).
+#[derive(Debug, Clone, Copy)]
+pub struct FrameRef<'a> {
+    /// The frame's header.
+    pub header: FrameHeader,
+    /// Its pixels.
+    pub pixels: &'a [u8],
+}
+
 /// What a step reads: the messages waiting on its inputs, oldest first.
 pub trait Inbox {
     /// The next message waiting on `topic`; `None` when nothing waits or the graph does not
@@ -183,6 +194,10 @@ pub trait Inbox {
     fn reject(&mut self, topic: Topic, reason: RejectReason);
     /// Messages on `topic` refused so far, by the input checks and by the process.
     fn rejected_total(&self, topic: Topic) -> u64;
+    /// The newest frame on the frame topic `topic` that the step has not yet taken (older
+    /// ones are skipped: a frame topic never queues); `None` when no new frame came or the
+    /// graph does not connect it.
+    fn frame(&mut self, topic: Topic) -> Result<Option<FrameRef<'_>>, PortError>;
 }
 
 /// Where a step writes.
@@ -190,6 +205,16 @@ pub trait Outbox {
     /// Sends `msg` on `topic` (an output the process declared); stamps and seals it as the
     /// realtime port does.
     fn send<T: Message>(&mut self, topic: Topic, msg: T) -> Result<(), PortError>;
+    /// Sends a frame of `len` bytes on the frame topic `topic`: `write` fills the header and
+    /// every pixel in place (in a loaned shared-memory sample on the realtime executor) and
+    /// returns `false` to send nothing. `Ok(false)` when nothing was sent; an error when no
+    /// frame could be loaned (every sample is still held by readers) or the port failed.
+    fn send_frame(
+        &mut self,
+        topic: Topic,
+        len: usize,
+        write: impl FnOnce(&mut FrameHeader, &mut [u8]) -> bool,
+    ) -> Result<bool, PortError>;
     /// The executor's clock now (CLOCK_MONOTONIC, or the virtual time of the step): when a
     /// process must say when something it drove happened, after the step's release.
     fn clock_ns(&self) -> u64;
@@ -223,6 +248,18 @@ pub trait Process: Sized {
         entry.deadline
     }
 
+    /// The largest frame, in bytes, the process sends on the frame output `topic` (the size
+    /// the realtime executor opens the frame service for); 0 for a process without one.
+    fn frame_bytes(&self, _topic: Topic) -> usize {
+        0
+    }
+
+    /// The per-stage timings the health report carries (`Health::stage_ns`), ns; none by
+    /// default.
+    fn stage_ns(&self) -> [u32; 8] {
+        [0; 8]
+    }
+
     /// The state the heartbeat reports (a late trigger is the process's to judge: the
     /// actuator's servo cycle runs without one by design).
     fn state(&self) -> ProcessState {
@@ -238,6 +275,8 @@ pub trait Process: Sized {
 #[derive(Debug, Default)]
 pub struct Mailbox {
     waiting: VecDeque<(&'static str, AnyMessage)>,
+    /// The newest frame delivered per frame topic, its buffer reused; `true` once taken.
+    frames: Vec<(&'static str, FrameHeader, Vec<u8>, bool)>,
     /// Messages refused by the process, per [`RejectReason`] code.
     pub rejected: [u64; 8],
 }
@@ -247,8 +286,30 @@ impl Mailbox {
     pub fn with_capacity(capacity: usize) -> Self {
         Mailbox {
             waiting: VecDeque::with_capacity(capacity),
+            frames: Vec::new(),
             rejected: [0; 8],
         }
+    }
+
+    /// Delivers a frame on `topic`, replacing one not yet taken (a frame topic keeps only the
+    /// newest); its pixels are copied into a buffer the mailbox reuses.
+    pub fn deliver_frame(&mut self, topic: &'static str, header: FrameHeader, pixels: &[u8]) {
+        let slot = match self.frames.iter().position(|f| f.0 == topic) {
+            Some(i) => &mut self.frames[i],
+            None => {
+                self.frames.push((topic, header, Vec::new(), true));
+                self.frames.last_mut().expect("just pushed")
+            }
+        };
+        slot.1 = header;
+        slot.2.clear();
+        slot.2.extend_from_slice(pixels);
+        slot.3 = false;
+    }
+
+    /// A frame waits on `topic`, not yet taken.
+    pub fn has_frame(&self, topic: &str) -> bool {
+        self.frames.iter().any(|f| f.0 == topic && !f.3)
     }
 
     /// Delivers `msg` on `topic`.
@@ -292,6 +353,20 @@ impl Inbox for Mailbox {
     fn rejected_total(&self, _topic: Topic) -> u64 {
         self.rejected.iter().sum()
     }
+
+    fn frame(&mut self, topic: Topic) -> Result<Option<FrameRef<'_>>, PortError> {
+        Ok(self
+            .frames
+            .iter_mut()
+            .find(|f| f.0 == topic.name && !f.3)
+            .map(|f| {
+                f.3 = true;
+                FrameRef {
+                    header: f.1,
+                    pixels: &f.2,
+                }
+            }))
+    }
 }
 
 /// The virtual-clock executor's outbox: what one step sent, in order, stamped as the
@@ -303,6 +378,10 @@ pub struct Sent {
     pub messages: Vec<(&'static str, AnyMessage)>,
     /// The time of the step being run, virtual ns: the `publish_ns` of what it sends.
     pub now_ns: u64,
+    /// The frames the step sent: (topic, header); their pixels are [`Sent::pixels`].
+    pub frames: Vec<(&'static str, FrameHeader)>,
+    /// The pixels of the last frame sent (a buffer reused from step to step).
+    pub pixels: Vec<u8>,
     seqs: Vec<(&'static str, u64)>,
 }
 
@@ -312,6 +391,8 @@ impl Sent {
         Sent {
             messages: Vec::with_capacity(capacity),
             now_ns: 0,
+            frames: Vec::new(),
+            pixels: Vec::new(),
             seqs: Vec::with_capacity(capacity),
         }
     }
@@ -319,26 +400,50 @@ impl Sent {
     /// Clears the messages of the last step and sets the time of the next one.
     pub fn begin(&mut self, now_ns: u64) {
         self.messages.clear();
+        self.frames.clear();
         self.now_ns = now_ns;
+    }
+
+    fn next_seq(&mut self, topic: &'static str) -> u64 {
+        let seq = match self.seqs.iter_mut().find(|(t, _)| *t == topic) {
+            Some((_, n)) => n,
+            None => {
+                self.seqs.push((topic, 0));
+                &mut self.seqs.last_mut().expect("just pushed").1
+            }
+        };
+        *seq += 1;
+        *seq
     }
 }
 
 impl Outbox for Sent {
     fn send<T: Message>(&mut self, topic: Topic, mut msg: T) -> Result<(), PortError> {
-        let seq = match self.seqs.iter_mut().find(|(t, _)| *t == topic.name) {
-            Some((_, n)) => n,
-            None => {
-                self.seqs.push((topic.name, 0));
-                &mut self.seqs.last_mut().expect("just pushed").1
-            }
-        };
-        *seq += 1;
+        let seq = self.next_seq(topic.name);
         let stamp = msg.stamp_mut();
-        stamp.seq = *seq;
+        stamp.seq = seq;
         stamp.publish_ns = self.now_ns;
         msg.seal_if_sealed();
         self.messages.push((topic.name, msg.wrap()));
         Ok(())
+    }
+
+    fn send_frame(
+        &mut self,
+        topic: Topic,
+        len: usize,
+        write: impl FnOnce(&mut FrameHeader, &mut [u8]) -> bool,
+    ) -> Result<bool, PortError> {
+        self.pixels.resize(len, 0);
+        let mut header = FrameHeader::default();
+        if !write(&mut header, &mut self.pixels) {
+            return Ok(false);
+        }
+        header.stamp.seq = self.next_seq(topic.name);
+        header.stamp.publish_ns = self.now_ns;
+        self.frames.retain(|f| f.0 != topic.name);
+        self.frames.push((topic.name, header));
+        Ok(true)
     }
 
     fn clock_ns(&self) -> u64 {

@@ -18,14 +18,17 @@ use std::time::Duration;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::prelude::ZeroCopySend;
 use shm_types::service::{Payload, Topic};
-use shm_types::{Message, RejectReason};
+use shm_types::{FrameHeader, Message, RejectReason};
 
-use crate::contract::{Inbox, Outbox, PortError, Process, StepError, Wake};
+use crate::contract::{FrameRef, Inbox, Outbox, PortError, Process, StepError, Wake};
 use crate::cycle::{Flow, loop_stats, run_periodic, run_triggered};
 use crate::liveness::Liveness;
 use crate::node::{Ipc, Node};
+use crate::port::Frame;
 use crate::process::ProcessCtx;
-use crate::{Input, InputCounts, Output, Release, RuntimeError, monotonic_ns};
+use crate::{
+    FrameInput, FrameOutput, Input, InputCounts, Output, Release, RuntimeError, monotonic_ns,
+};
 
 /// Runs process type `P` as the graph entry named on the command line, until its step stops
 /// it, SIGTERM or SIGINT.
@@ -41,6 +44,13 @@ trait AnyInput {
     fn receive_into(&self, now_ns: u64, slot: &mut dyn Any) -> Result<(), RuntimeError>;
     fn reject(&self, reason: RejectReason);
     fn counts(&self) -> InputCounts;
+    /// The newest frame, for a frame input.
+    fn latest_frame(&self, _now_ns: u64) -> Result<Option<Frame>, RuntimeError> {
+        Err(RuntimeError::Service {
+            service: self.topic().name.to_string(),
+            what: "read as a frame, but it carries messages".into(),
+        })
+    }
 }
 
 impl<T: Message + ZeroCopySend> AnyInput for Input<T> {
@@ -68,11 +78,66 @@ impl<T: Message + ZeroCopySend> AnyInput for Input<T> {
     }
 }
 
-/// An output port of any message type.
+/// A frame input: read with [`AnyInput::latest_frame`], never as a message.
+struct FramePort {
+    topic: Topic,
+    input: FrameInput,
+}
+
+impl AnyInput for FramePort {
+    fn topic(&self) -> &Topic {
+        &self.topic
+    }
+    fn listener(&self) -> &Listener<Ipc> {
+        self.input.listener()
+    }
+    fn receive_into(&self, _now_ns: u64, _slot: &mut dyn Any) -> Result<(), RuntimeError> {
+        Err(RuntimeError::Service {
+            service: self.topic.name.to_string(),
+            what: "read as a message, but it carries frames".into(),
+        })
+    }
+    fn reject(&self, reason: RejectReason) {
+        self.input.reject(reason);
+    }
+    fn counts(&self) -> InputCounts {
+        self.input.counts()
+    }
+    fn latest_frame(&self, now_ns: u64) -> Result<Option<Frame>, RuntimeError> {
+        self.input.latest(now_ns)
+    }
+}
+
+/// An output port of any message type, or of frames.
 trait AnyOutput {
     fn topic(&self) -> &Topic;
     /// Sends `msg`, a `T` of the port's type.
     fn send_from(&mut self, msg: &dyn Any) -> Result<(), RuntimeError>;
+    /// The frame publisher, for a frame output.
+    fn frames(&mut self) -> Option<&mut FrameOutput> {
+        None
+    }
+}
+
+/// A frame output.
+struct FrameSink {
+    topic: Topic,
+    output: FrameOutput,
+}
+
+impl AnyOutput for FrameSink {
+    fn topic(&self) -> &Topic {
+        &self.topic
+    }
+    fn send_from(&mut self, _msg: &dyn Any) -> Result<(), RuntimeError> {
+        Err(RuntimeError::Service {
+            service: self.topic.name.to_string(),
+            what: "written as a message, but it carries frames".into(),
+        })
+    }
+    fn frames(&mut self) -> Option<&mut FrameOutput> {
+        Some(&mut self.output)
+    }
 }
 
 impl<T: Message + ZeroCopySend> AnyOutput for Output<T> {
@@ -95,7 +160,7 @@ fn message_type(topic: &Topic) -> Result<&'static str, RuntimeError> {
         Payload::Message(name) => Ok(name),
         _ => Err(RuntimeError::Service {
             service: topic.name.to_string(),
-            what: "a frame topic, which the contract's ports do not carry yet".into(),
+            what: "a frame topic, opened as a frame port".into(),
         }),
     }
 }
@@ -105,6 +170,12 @@ fn open_input(
     topic: Topic,
     max_age: Option<Duration>,
 ) -> Result<Box<dyn AnyInput>, RuntimeError> {
+    if topic.payload == Payload::Frame {
+        return Ok(Box::new(FramePort {
+            topic,
+            input: FrameInput::new(node, topic, max_age)?,
+        }));
+    }
     let name = message_type(&topic)?;
     shm_types::with_message_type!(name, T => {
         Ok(Box::new(Input::<T>::new(node, topic, max_age)?) as Box<dyn AnyInput>)
@@ -114,7 +185,17 @@ fn open_input(
     }))
 }
 
-fn open_output(node: &Node, topic: Topic) -> Result<Box<dyn AnyOutput>, RuntimeError> {
+fn open_output(
+    node: &Node,
+    topic: Topic,
+    frame_bytes: usize,
+) -> Result<Box<dyn AnyOutput>, RuntimeError> {
+    if topic.payload == Payload::Frame {
+        return Ok(Box::new(FrameSink {
+            topic,
+            output: FrameOutput::new(node, topic, frame_bytes)?,
+        }));
+    }
     let name = message_type(&topic)?;
     shm_types::with_message_type!(name, T => {
         Ok(Box::new(Output::<T>::new(node, topic)?) as Box<dyn AnyOutput>)
@@ -129,6 +210,8 @@ fn open_output(node: &Node, topic: Topic) -> Result<Box<dyn AnyOutput>, RuntimeE
 struct Inputs<'a> {
     ports: &'a [Box<dyn AnyInput>],
     now_ns: u64,
+    /// The frame the step took, held (in shared memory) until the step ends.
+    frame: Option<Frame>,
 }
 
 fn port_error(topic: &Topic, e: &RuntimeError) -> PortError {
@@ -162,22 +245,61 @@ impl Inbox for Inputs<'_> {
             .find(|i| *i.topic() == topic)
             .map_or(0, |i| i.counts().rejected_total())
     }
+
+    fn frame(&mut self, topic: Topic) -> Result<Option<FrameRef<'_>>, PortError> {
+        let Some(input) = self.ports.iter().find(|i| *i.topic() == topic) else {
+            return Ok(None);
+        };
+        let newest = input
+            .latest_frame(self.now_ns)
+            .map_err(|e| port_error(&topic, &e))?;
+        if newest.is_none() {
+            return Ok(None);
+        }
+        self.frame = newest;
+        Ok(self.frame.as_ref().map(|f| FrameRef {
+            header: *f.user_header(),
+            pixels: f.payload(),
+        }))
+    }
 }
 
 /// The outputs of one process, as its step's [`Outbox`].
 struct Outputs(Vec<Box<dyn AnyOutput>>);
 
-impl Outbox for Outputs {
-    fn send<T: Message>(&mut self, topic: Topic, msg: T) -> Result<(), PortError> {
-        let output = self
-            .0
+impl Outputs {
+    fn port(&mut self, topic: &Topic) -> Result<&mut Box<dyn AnyOutput>, PortError> {
+        self.0
             .iter_mut()
-            .find(|o| *o.topic() == topic)
+            .find(|o| o.topic() == topic)
             .ok_or_else(|| PortError {
                 topic: topic.name,
                 what: "not an output the process declared".into(),
-            })?;
-        output.send_from(&msg).map_err(|e| port_error(&topic, &e))
+            })
+    }
+}
+
+impl Outbox for Outputs {
+    fn send<T: Message>(&mut self, topic: Topic, msg: T) -> Result<(), PortError> {
+        self.port(&topic)?
+            .send_from(&msg)
+            .map_err(|e| port_error(&topic, &e))
+    }
+
+    fn send_frame(
+        &mut self,
+        topic: Topic,
+        len: usize,
+        write: impl FnOnce(&mut FrameHeader, &mut [u8]) -> bool,
+    ) -> Result<bool, PortError> {
+        let frames = self.port(&topic)?.frames().ok_or_else(|| PortError {
+            topic: topic.name,
+            what: "sent a frame on a message topic".into(),
+        })?;
+        frames
+            .publish(len, write)
+            .map(|stamp| stamp.is_some())
+            .map_err(|e| port_error(&topic, &e))
     }
 
     fn clock_ns(&self) -> u64 {
@@ -213,7 +335,7 @@ pub fn run<P: Process>(ctx: &ProcessCtx) -> Result<(), RuntimeError> {
         P::PORTS
             .outputs
             .iter()
-            .map(|t| open_output(&ctx.node, *t))
+            .map(|t| open_output(&ctx.node, *t, process.frame_bytes(*t)))
             .collect::<Result<_, _>>()?,
     );
     let mut liveness = Liveness::new(&ctx.node, ctx.grant.clone())?;
@@ -225,6 +347,7 @@ pub fn run<P: Process>(ctx: &ProcessCtx) -> Result<(), RuntimeError> {
         let mut inbox = Inputs {
             ports: &inputs,
             now_ns,
+            frame: None,
         };
         let flow = match process.step(wake, now_ns, &mut inbox, &mut outputs) {
             Ok(flow) => flow,
@@ -235,6 +358,7 @@ pub fn run<P: Process>(ctx: &ProcessCtx) -> Result<(), RuntimeError> {
         };
         if wake != Wake::Input {
             let state = process.state();
+            liveness.stage_ns = process.stage_ns();
             counts.clear();
             counts.extend(inputs.iter().map(|i| i.counts()));
             if let Err(e) = liveness.tick(now_ns, state, stats, &counts) {

@@ -30,6 +30,7 @@ pub mod offline;
 pub mod overlay;
 pub mod params;
 pub mod pipeline;
+pub mod process;
 pub mod synthetic;
 pub mod xmeans;
 

@@ -47,6 +47,7 @@ pub mod config;
 pub mod hand;
 pub mod objects;
 pub mod params;
+pub mod process;
 pub mod render;
 pub mod rng;
 mod world;
