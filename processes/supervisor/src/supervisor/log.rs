@@ -1,0 +1,114 @@
+//! The event log and the run summary.
+
+use super::*;
+
+impl Supervisor {
+    #[allow(clippy::too_many_arguments)]
+    pub(super) fn log(
+        &mut self,
+        kind: EventKind,
+        what: &str,
+        process: Option<String>,
+        detail: String,
+        at: u64,
+        now: u64,
+        wall: u64,
+        reaction: String,
+    ) -> u64 {
+        let id = self.next_event;
+        self.next_event += 1;
+        if matches!(kind, EventKind::Fault | EventKind::Security) {
+            self.faults.push(FaultRecord {
+                id,
+                what: what.into(),
+                process: process.clone(),
+                detail: detail.clone(),
+                at_ns: at,
+                detected_ns: now,
+                reaction: reaction.clone(),
+                recovered_ns: None,
+                restart_ms: None,
+            });
+        }
+        self.out.push(Action::Log(Event {
+            id,
+            kind,
+            what: what.into(),
+            process,
+            detail,
+            at_ns: at,
+            detected_ns: now,
+            detected_wall: iso_utc(wall),
+            reaction,
+            fault: None,
+            recovered_ns: None,
+            restart_ms: None,
+        }));
+        id
+    }
+
+    /// The summary of the run so far.
+    pub fn summary(&self, clock: &dyn Clock) -> crate::summary::Summary {
+        use crate::summary::{Grant, ProcessReport, Summary, TopicReport};
+        let now = clock.monotonic_ns();
+        let processes = self
+            .plan
+            .processes
+            .iter()
+            .zip(&self.procs)
+            .map(|(pp, p)| ProcessReport {
+                name: pp.name.clone(),
+                kind: pp.kind.clone(),
+                role: pp.role,
+                state: state_name(p.state).into(),
+                pid: p.pid,
+                restarts: p.restarts,
+                restart_ms: p.restart_ms.clone(),
+                heartbeats: p.heartbeats,
+                deadline_misses: p.deadline_misses,
+                lateness_max_us: p.health.map_or(0.0, |h| h.lateness_max_ns as f64 / 1e3),
+                rejected_inputs: p.health.map_or([0; 6], |h| h.rejected),
+                requested_cpu: pp.cpu,
+                requested_priority: pp.priority,
+                granted: p.health.map(|h| Grant {
+                    cpu: h.cpu,
+                    rt_priority: h.rt_priority,
+                    memory_locked: h.rt_flags & 1 == 1,
+                }),
+                threads: p.threads.clone(),
+            })
+            .collect();
+        Summary {
+            graph: self.plan.graph.clone(),
+            prefix: self.plan.prefix.clone(),
+            started: self.started_wall.clone(),
+            duration_s: now.saturating_sub(self.started_ns) as f64 / 1e9,
+            stop_reason: self.stop_reason.clone(),
+            exit_code: self.done(),
+            processes,
+            hops: self.latencies.hops(),
+            chains: self.latencies.chains(),
+            topics: self
+                .plan
+                .topics
+                .iter()
+                .zip(&self.topics)
+                .map(|(t, s)| TopicReport {
+                    name: t.name.to_string(),
+                    messages: s.messages,
+                    rejected: s.rejected,
+                })
+                .collect(),
+            faults: self.faults.clone(),
+            restarts: self.procs.iter().map(|p| p.restarts).sum(),
+            violations: self.violations_sent,
+            orders: self.orders_sent,
+            safe_state: self.safe_state(),
+            degraded: self
+                .degraded
+                .iter()
+                .map(|&i| self.plan.processes[i].name.clone())
+                .collect(),
+        }
+    }
+}
