@@ -14,7 +14,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
-use recorder::read::{self, RecordedMessage};
+use recording::read::{self, RecordedMessage};
 use runtime::graph::Graph;
 use serde::{Deserialize, Serialize};
 use shm_types::Stamp;

@@ -22,6 +22,7 @@ mod stamps;
 mod top;
 mod trials;
 mod virtual_run;
+mod vision_offline;
 
 /// deftgrip — a realtime grasp controller for fragile food.
 #[derive(Debug, Parser)]
@@ -78,7 +79,7 @@ enum Command {
     Trials(trials::TrialsArgs),
     /// Run paper 000's vision indexes over a video file or image folder: per-frame CSV and
     /// JSON plus overlay images, for tuning the HSV thresholds of your own hand and food.
-    Vision(vision::offline::OfflineArgs),
+    Vision(vision_offline::OfflineArgs),
     /// Watch a running graph live: processes, topic rates, latency against the budgets,
     /// phase and grip force, recent faults (q quits).
     Top(top::TopArgs),
@@ -127,7 +128,7 @@ fn main() -> ExitCode {
             .and_then(|g| echo::run(&g, &service, count, Duration::from_secs(timeout_s)))
             .map(|()| ExitCode::SUCCESS),
         Command::Trials(args) => trials::command(&args),
-        Command::Vision(args) => vision::offline::run(&args).map(|()| ExitCode::SUCCESS),
+        Command::Vision(args) => vision_offline::run(&args).map(|()| ExitCode::SUCCESS),
         Command::Top(args) => top::command(&args).map(|()| ExitCode::SUCCESS),
         Command::Report(args) => report::command(&args).map(|()| ExitCode::SUCCESS),
         Command::Replay(args) => replay::command(&args),
@@ -361,6 +362,10 @@ fn run(
             println!("  {}", w.display());
         }
     }
+    // Every process of the graph has exited and the observer is done: iceoryx2 keeps the
+    // prefix's node counter after the last node, so the run removes what is left of its graph.
+    drop(observer);
+    runtime::node::remove_graph_files(&graph.prefix);
     if !failures.is_empty() {
         bail!("{}", failures.join("; "));
     }

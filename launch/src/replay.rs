@@ -20,7 +20,7 @@ use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
-use recorder::read::{self, FileInfo, RecordedMessage};
+use recording::read::{self, FileInfo, RecordedMessage};
 use runtime::graph::Graph;
 use serde::Serialize;
 use shm_types::{

@@ -100,11 +100,11 @@ fn recorded_frames(path: &Path) -> Result<(Vec<Mat>, f64), CameraError> {
     let mut frames = Vec::new();
     let mut origins = Vec::new();
     let mut failure: Option<CameraError> = None;
-    let info = recorder::read::read_file(path, |m| -> Result<(), recorder::read::ReadError> {
+    let info = recording::read::read_file(path, |m| -> Result<(), recording::read::ReadError> {
         if m.topic != shm_types::service::CAMERA_FRAME.name || failure.is_some() {
             return Ok(());
         }
-        let (header, pixels) = recorder::read::decode_frame(m)?;
+        let (header, pixels) = recording::read::decode_frame(m)?;
         let (w, h) = (header.width_px as usize, header.height_px as usize);
         let stride = header.stride_bytes as usize;
         let (typ, bpp) = match PixelFormat::try_from(header.pixel_format) {
@@ -372,7 +372,7 @@ impl Source for FileSource {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use recorder::writer::{ChannelDef, Recording, WriterOptions};
+    use recording::writer::{ChannelDef, Recording, WriterOptions};
     use shm_types::{FrameHeader, PixelFormat, Stamp};
 
     #[test]
@@ -380,8 +380,8 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let channels = vec![ChannelDef {
             topic: "camera/frame".into(),
-            schema_name: recorder::encode::RAW_IMAGE.into(),
-            schema: recorder::encode::raw_image_schema(),
+            schema_name: recording::encode::RAW_IMAGE.into(),
+            schema: recording::encode::raw_image_schema(),
         }];
         let options = WriterOptions {
             dir: dir.path().to_path_buf(),
@@ -410,7 +410,7 @@ mod tests {
                 ..FrameHeader::default()
             };
             let pixels = vec![10 * (k as u8 + 1); (w * h * 3) as usize];
-            recorder::encode::encode_frame(&header, &pixels, &mut buf);
+            recording::encode::encode_frame(&header, &pixels, &mut buf);
             rec.write(0, k + 1, header.stamp.origin_ns, 0, &buf)
                 .unwrap();
         }

@@ -3,7 +3,7 @@
 //!
 //! - **What is written.** Camera frames as `foxglove.RawImage`, every other message as JSON
 //!   with a JSON schema named after its deftgrip type (`deftgrip.TactileSample.v1`), carrying
-//!   its stamp, every field, and its exact bytes (`raw`, base64), see [`encode`]. JSON rather
+//!   its stamp, every field, and its exact bytes (`raw`, base64), see [`recording::encode`]. JSON rather
 //!   than protobuf: one encoding for every channel, schemas derived from the messages
 //!   themselves, no descriptor sets to build, and Foxglove reads `foxglove.RawImage` in JSON
 //!   with base64 pixel data. The cost is a third more bytes per frame than protobuf's raw bytes.
@@ -13,21 +13,16 @@
 //!   oldest sample of a full subscriber queue instead of blocking the publisher, so a late
 //!   recorder loses messages and never delays one. It asks for no realtime priority, polls
 //!   every `period_ms` and takes at most `max_per_cycle` messages per topic per cycle. What it
-//!   loses is counted per topic and per publisher from the sequence numbers ([`stats`]) and
+//!   loses is counted per topic and per publisher from the sequence numbers ([`recording::stats`]) and
 //!   written to the `recorder/stats` channel once a second and into each file's
 //!   `deftgrip.recorder.stats` metadata when it closes.
 //! - **Files.** `<run folder>/<name>-NNN.mcap` (`DEFTGRIP_RUN_DIR`, which the supervisor sets
 //!   for its children; `params.dir` overrides it), a new file after `max_size_mb` or
-//!   `max_duration_s` ([`writer`]). SIGTERM closes the open file with its summary section. Chunks
+//!   `max_duration_s` ([`recording::writer`]). SIGTERM closes the open file with its summary section. Chunks
 //!   are small (`chunk_kb`) and finished at least every `flush_ms`, so a file cut off by SIGKILL
-//!   is readable up to its last complete chunk ([`read`]).
+//!   is readable up to its last complete chunk ([`recording::read`]).
 
 #![forbid(unsafe_code)]
-
-pub mod encode;
-pub mod read;
-pub mod stats;
-pub mod writer;
 
 use std::path::PathBuf;
 

@@ -6,10 +6,10 @@ use std::collections::BTreeMap;
 use std::process::ExitCode;
 use std::time::Duration;
 
-use recorder::encode::{self, Recordable};
-use recorder::stats::{SessionStats, TopicStats};
-use recorder::writer::{ChannelDef, Recording, WriterOptions};
 use recorder::{RUN_DIR_ENV, RecorderParams};
+use recording::encode::{self, Recordable};
+use recording::stats::{SessionStats, TopicStats};
+use recording::writer::{ChannelDef, Recording, WriterOptions};
 use runtime::cycle::{Flow, loop_stats, run_periodic};
 use runtime::liveness::Liveness;
 use runtime::process::ProcessCtx;
@@ -42,7 +42,7 @@ impl Sink<'_> {
             .recording
             .write(channel, seq, log_ns, publish_ns, &self.buf)
         {
-            self.failure = Some(RuntimeError::Other(e.to_string()));
+            self.failure = Some(RuntimeError::Process(e.to_string()));
         }
     }
 }
@@ -72,7 +72,7 @@ impl<T: Recordable + iceoryx2::prelude::ZeroCopySend> Tap for MessageTap<T> {
                 Ok(Some(m)) => m,
                 Ok(None) => break,
                 Err(e) => {
-                    sink.failure.get_or_insert(e);
+                    sink.failure.get_or_insert(e.into());
                     break;
                 }
             };
@@ -119,7 +119,7 @@ impl Tap for FrameTap {
             Ok(Some(f)) => f,
             Ok(None) => return 0,
             Err(e) => {
-                sink.failure.get_or_insert(e);
+                sink.failure.get_or_insert(e.into());
                 return 0;
             }
         };
@@ -181,7 +181,7 @@ fn tap(
         Payload::Message(name) => name,
     };
     shm_types::with_message_type!(type_name, T => message::<T>(ctx, topic, channel),
-    else Err(RuntimeError::Other(format!(
+    else Err(RuntimeError::Process(format!(
         "{}: process \"{}\": input {} carries {type_name}, which the recorder cannot write",
         ctx.graph.path.display(),
         ctx.spec.name,
@@ -192,7 +192,7 @@ fn tap(
 fn stats_schema() -> Vec<u8> {
     let example = SessionStats {
         topics: vec![TopicStats {
-            publishers: vec![recorder::stats::PublisherCount {
+            publishers: vec![recording::stats::PublisherCount {
                 source: 0,
                 epoch: 0,
                 first_seq: 0,
@@ -213,7 +213,7 @@ fn stats_schema() -> Vec<u8> {
 
 fn run(ctx: &ProcessCtx) -> Result<(), RuntimeError> {
     let cfg_err = |what: String| {
-        RuntimeError::Other(format!(
+        RuntimeError::Process(format!(
             "{}: process \"{}\": {what}",
             ctx.graph.path.display(),
             ctx.spec.name
@@ -275,7 +275,7 @@ fn run(ctx: &ProcessCtx) -> Result<(), RuntimeError> {
     let mut recording = Recording::new(options, channels, session, graph_text);
     let first = recording
         .open(monotonic_ns())
-        .map_err(|e| RuntimeError::Other(e.to_string()))?
+        .map_err(|e| RuntimeError::Process(e.to_string()))?
         .to_path_buf();
     tracing::info!(
         process = %ctx.spec.name,
@@ -313,10 +313,10 @@ fn run(ctx: &ProcessCtx) -> Result<(), RuntimeError> {
         stats.file_messages = recording.file_messages();
         buf.clear();
         serde_json::to_writer(&mut *buf, stats)
-            .map_err(|e| RuntimeError::Other(format!("stats: {e}")))?;
+            .map_err(|e| RuntimeError::Process(format!("stats: {e}")))?;
         recording
             .write(stats_channel, stats.cycles, now, now, buf)
-            .map_err(|e| RuntimeError::Other(e.to_string()))
+            .map_err(|e| RuntimeError::Process(e.to_string()))
     };
 
     let exit = run_periodic(
@@ -350,13 +350,13 @@ fn run(ctx: &ProcessCtx) -> Result<(), RuntimeError> {
                 next_flush = now + params.flush_ms * 1_000_000;
                 result = recording
                     .flush()
-                    .map_err(|e| RuntimeError::Other(e.to_string()));
+                    .map_err(|e| RuntimeError::Process(e.to_string()));
                 if result.is_ok() && recording.should_rotate(now) {
                     result = write_stats(&mut recording, &mut session_stats, &mut sink_buf, now)
                         .and_then(|()| {
                             let closed = recording
                                 .close(&session_stats)
-                                .map_err(|e| RuntimeError::Other(e.to_string()))?;
+                                .map_err(|e| RuntimeError::Process(e.to_string()))?;
                             if let Some((path, bytes)) = closed {
                                 tracing::info!("closed {} ({bytes} bytes)", path.display());
                             }
@@ -364,7 +364,7 @@ fn run(ctx: &ProcessCtx) -> Result<(), RuntimeError> {
                             recording
                                 .open(now)
                                 .map(|_| ())
-                                .map_err(|e| RuntimeError::Other(e.to_string()))
+                                .map_err(|e| RuntimeError::Process(e.to_string()))
                         });
                 }
             }
@@ -389,7 +389,7 @@ fn run(ctx: &ProcessCtx) -> Result<(), RuntimeError> {
         write_stats(&mut recording, &mut session_stats, &mut sink_buf, now).and_then(|()| {
             recording
                 .close(&session_stats)
-                .map_err(|e| RuntimeError::Other(e.to_string()))
+                .map_err(|e| RuntimeError::Process(e.to_string()))
         });
     let elapsed_s = (now - started_ns) as f64 / 1e9;
     let written: u64 = session_stats.topics.iter().map(|t| t.written).sum();

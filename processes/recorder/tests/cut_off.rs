@@ -7,10 +7,10 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use bytemuck::Zeroable;
-use recorder::encode;
-use recorder::read;
-use recorder::stats::SessionStats;
-use recorder::writer::{ChannelDef, Recording, WriterOptions};
+use recording::encode;
+use recording::read;
+use recording::stats::SessionStats;
+use recording::writer::{ChannelDef, Recording, WriterOptions};
 use shm_types::{Stamp, TactileSample};
 
 fn bin(name: &str) -> PathBuf {

@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::sync::OnceLock;
 
-use recorder::read;
+use recording::read;
 
 fn bin(name: &str) -> PathBuf {
     let path = runtime::spawn::bin_dir().join(name);

@@ -24,9 +24,9 @@ use iceoryx2::prelude::*;
 use iceoryx2::waitset::WaitSetRunResult;
 use iceoryx2_bb_posix::signal::SignalHandler;
 
-use crate::RuntimeError;
 use crate::clock::monotonic_ns;
 use crate::node::Ipc;
+use crate::{LoopError, RuntimeError};
 
 /// What a step tells its loop.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -143,10 +143,10 @@ pub fn arm_fault_injection() -> Result<Option<Duration>, RuntimeError> {
         .parse()
         .ok()
         .filter(|ms| (1..=10_000).contains(ms))
-        .ok_or_else(|| {
-            RuntimeError::Other(format!(
-                "{FAULT_SPIKE_ENV}={text:?}: give the spike in milliseconds, 1 to 10000"
-            ))
+        .ok_or_else(|| RuntimeError::Env {
+            var: FAULT_SPIKE_ENV,
+            value: text.clone(),
+            what: "give the spike in milliseconds, 1 to 10000".into(),
         })?;
     SPIKE_NS.store(ms * 1_000_000, Ordering::Relaxed);
     // iceoryx2's signal handler, created on first use, takes every non-fatal signal (SIGUSR1
@@ -164,10 +164,14 @@ pub fn arm_fault_injection() -> Result<Option<Duration>, RuntimeError> {
         libc::sigaction(libc::SIGUSR1, &action, core::ptr::null_mut()) == 0
     };
     if !ok {
-        return Err(RuntimeError::Other(format!(
-            "{FAULT_SPIKE_ENV}: cannot install the SIGUSR1 handler: {}",
-            std::io::Error::last_os_error()
-        )));
+        return Err(RuntimeError::Env {
+            var: FAULT_SPIKE_ENV,
+            value: text,
+            what: format!(
+                "cannot install the SIGUSR1 handler: {}",
+                std::io::Error::last_os_error()
+            ),
+        });
     }
     tracing::warn!("fault injection armed: SIGUSR1 makes the next step busy-spin {ms} ms");
     Ok(Some(Duration::from_millis(ms)))
@@ -233,18 +237,12 @@ pub fn run_periodic(
 ) -> Result<Exit, RuntimeError> {
     let waitset = WaitSetBuilder::new()
         .create::<Ipc>()
-        .map_err(|e| RuntimeError::Loop(format!("{e:?}")))?;
+        .map_err(LoopError::from)?;
     // An interval keeps the WaitSet non-empty and bounds the time between wake-ups.
-    let _interval = waitset
-        .attach_interval(period)
-        .map_err(|e| RuntimeError::Loop(format!("{e:?}")))?;
+    let _interval = waitset.attach_interval(period).map_err(LoopError::from)?;
     let mut guards = Vec::with_capacity(inputs.len());
     for l in inputs {
-        guards.push(
-            waitset
-                .attach_notification(*l)
-                .map_err(|e| RuntimeError::Loop(format!("{e:?}")))?,
-        );
+        guards.push(waitset.attach_notification(*l).map_err(LoopError::from)?);
     }
     let deadline_ns = deadline.unwrap_or(period).as_nanos() as u64;
     let mut schedule = Schedule::new(monotonic_ns() + period.as_nanos() as u64, period);
@@ -267,7 +265,7 @@ pub fn run_periodic(
                     },
                     timeout,
                 )
-                .map_err(|e| RuntimeError::Loop(format!("{e:?}")))?;
+                .map_err(LoopError::from)?;
             // `Interrupt` is any signal that broke the wait (EINTR: SIGCONT after a SIGSTOP,
             // …); SIGINT and SIGTERM come back as `TerminationRequest` on the next call.
             if result == WaitSetRunResult::TerminationRequest {
@@ -323,17 +321,13 @@ pub fn run_triggered(
 ) -> Result<Exit, RuntimeError> {
     let waitset = WaitSetBuilder::new()
         .create::<Ipc>()
-        .map_err(|e| RuntimeError::Loop(format!("{e:?}")))?;
+        .map_err(LoopError::from)?;
     let trigger_guard = waitset
         .attach_deadline(trigger, deadline)
-        .map_err(|e| RuntimeError::Loop(format!("{e:?}")))?;
+        .map_err(LoopError::from)?;
     let mut guards = Vec::with_capacity(others.len());
     for l in others {
-        guards.push(
-            waitset
-                .attach_notification(*l)
-                .map_err(|e| RuntimeError::Loop(format!("{e:?}")))?,
-        );
+        guards.push(waitset.attach_notification(*l).map_err(LoopError::from)?);
     }
     let deadline_ns = deadline.as_nanos() as u64;
     let mut index = 0u64;
@@ -370,7 +364,7 @@ pub fn run_triggered(
                     CallbackProgression::Continue
                 }
             })
-            .map_err(|e| RuntimeError::Loop(format!("{e:?}")))?;
+            .map_err(LoopError::from)?;
         match result {
             // See run_periodic: only a termination request ends the loop.
             WaitSetRunResult::TerminationRequest => return Ok(Exit::Signal),

@@ -27,7 +27,8 @@ use crate::node::{Ipc, Node};
 use crate::port::Frame;
 use crate::process::ProcessCtx;
 use crate::{
-    FrameInput, FrameOutput, Input, InputCounts, Output, Release, RuntimeError, monotonic_ns,
+    FrameInput, FrameOutput, Input, InputCounts, OpenError, Output, ReceiveError, Release,
+    RuntimeError, SendError, monotonic_ns,
 };
 
 /// Runs process type `P` as the graph entry named on the command line, until its step stops
@@ -41,14 +42,15 @@ trait AnyInput {
     fn topic(&self) -> &Topic;
     fn listener(&self) -> &Listener<Ipc>;
     /// Receives the next message into `slot`, an `Option<T>` of the port's type.
-    fn receive_into(&self, now_ns: u64, slot: &mut dyn Any) -> Result<(), RuntimeError>;
+    fn receive_into(&self, now_ns: u64, slot: &mut dyn Any) -> Result<(), ReceiveError>;
     fn reject(&self, reason: RejectReason);
     fn counts(&self) -> InputCounts;
     /// The newest frame, for a frame input.
-    fn latest_frame(&self, _now_ns: u64) -> Result<Option<Frame>, RuntimeError> {
-        Err(RuntimeError::Service {
+    fn latest_frame(&self, _now_ns: u64) -> Result<Option<Frame>, ReceiveError> {
+        Err(ReceiveError::WrongPayload {
             service: self.topic().name.to_string(),
-            what: "read as a frame, but it carries messages".into(),
+            read: "a frame",
+            carries: "messages",
         })
     }
 }
@@ -60,12 +62,13 @@ impl<T: Message + ZeroCopySend> AnyInput for Input<T> {
     fn listener(&self) -> &Listener<Ipc> {
         Input::listener(self)
     }
-    fn receive_into(&self, now_ns: u64, slot: &mut dyn Any) -> Result<(), RuntimeError> {
+    fn receive_into(&self, now_ns: u64, slot: &mut dyn Any) -> Result<(), ReceiveError> {
         let slot = slot
             .downcast_mut::<Option<T>>()
-            .ok_or_else(|| RuntimeError::Service {
+            .ok_or_else(|| ReceiveError::WrongPayload {
                 service: self.topic().name.to_string(),
-                what: format!("read as another type than {}", T::TYPE_NAME),
+                read: "another message type",
+                carries: T::TYPE_NAME,
             })?;
         *slot = self.receive(now_ns)?;
         Ok(())
@@ -91,10 +94,11 @@ impl AnyInput for FramePort {
     fn listener(&self) -> &Listener<Ipc> {
         self.input.listener()
     }
-    fn receive_into(&self, _now_ns: u64, _slot: &mut dyn Any) -> Result<(), RuntimeError> {
-        Err(RuntimeError::Service {
+    fn receive_into(&self, _now_ns: u64, _slot: &mut dyn Any) -> Result<(), ReceiveError> {
+        Err(ReceiveError::WrongPayload {
             service: self.topic.name.to_string(),
-            what: "read as a message, but it carries frames".into(),
+            read: "a message",
+            carries: "frames",
         })
     }
     fn reject(&self, reason: RejectReason) {
@@ -103,7 +107,7 @@ impl AnyInput for FramePort {
     fn counts(&self) -> InputCounts {
         self.input.counts()
     }
-    fn latest_frame(&self, now_ns: u64) -> Result<Option<Frame>, RuntimeError> {
+    fn latest_frame(&self, now_ns: u64) -> Result<Option<Frame>, ReceiveError> {
         self.input.latest(now_ns)
     }
 }
@@ -112,7 +116,7 @@ impl AnyInput for FramePort {
 trait AnyOutput {
     fn topic(&self) -> &Topic;
     /// Sends `msg`, a `T` of the port's type.
-    fn send_from(&mut self, msg: &dyn Any) -> Result<(), RuntimeError>;
+    fn send_from(&mut self, msg: &dyn Any) -> Result<(), SendError>;
     /// The frame publisher, for a frame output.
     fn frames(&mut self) -> Option<&mut FrameOutput> {
         None
@@ -129,10 +133,11 @@ impl AnyOutput for FrameSink {
     fn topic(&self) -> &Topic {
         &self.topic
     }
-    fn send_from(&mut self, _msg: &dyn Any) -> Result<(), RuntimeError> {
-        Err(RuntimeError::Service {
+    fn send_from(&mut self, _msg: &dyn Any) -> Result<(), SendError> {
+        Err(SendError::WrongPayload {
             service: self.topic.name.to_string(),
-            what: "written as a message, but it carries frames".into(),
+            sent: "a message",
+            carries: "frames",
         })
     }
     fn frames(&mut self) -> Option<&mut FrameOutput> {
@@ -144,23 +149,23 @@ impl<T: Message + ZeroCopySend> AnyOutput for Output<T> {
     fn topic(&self) -> &Topic {
         Output::topic(self)
     }
-    fn send_from(&mut self, msg: &dyn Any) -> Result<(), RuntimeError> {
+    fn send_from(&mut self, msg: &dyn Any) -> Result<(), SendError> {
         let msg = msg
             .downcast_ref::<T>()
-            .ok_or_else(|| RuntimeError::Service {
+            .ok_or_else(|| SendError::WrongPayload {
                 service: self.topic().name.to_string(),
-                what: format!("written as another type than {}", T::TYPE_NAME),
+                sent: "another message type",
+                carries: T::TYPE_NAME,
             })?;
         self.send(*msg).map(|_| ())
     }
 }
 
-fn message_type(topic: &Topic) -> Result<&'static str, RuntimeError> {
+fn message_type(topic: &Topic) -> Result<&'static str, OpenError> {
     match topic.payload {
         Payload::Message(name) => Ok(name),
-        _ => Err(RuntimeError::Service {
+        _ => Err(OpenError::FrameTopic {
             service: topic.name.to_string(),
-            what: "a frame topic, opened as a frame port".into(),
         }),
     }
 }
@@ -169,7 +174,7 @@ fn open_input(
     node: &Node,
     topic: Topic,
     max_age: Option<Duration>,
-) -> Result<Box<dyn AnyInput>, RuntimeError> {
+) -> Result<Box<dyn AnyInput>, OpenError> {
     if topic.payload == Payload::Frame {
         return Ok(Box::new(FramePort {
             topic,
@@ -179,9 +184,9 @@ fn open_input(
     let name = message_type(&topic)?;
     shm_types::with_message_type!(name, T => {
         Ok(Box::new(Input::<T>::new(node, topic, max_age)?) as Box<dyn AnyInput>)
-    }, else Err(RuntimeError::Service {
+    }, else Err(OpenError::UnknownType {
         service: topic.name.to_string(),
-        what: format!("{name} is not a registered message type"),
+        type_name: name,
     }))
 }
 
@@ -189,7 +194,7 @@ fn open_output(
     node: &Node,
     topic: Topic,
     frame_bytes: usize,
-) -> Result<Box<dyn AnyOutput>, RuntimeError> {
+) -> Result<Box<dyn AnyOutput>, OpenError> {
     if topic.payload == Payload::Frame {
         return Ok(Box::new(FrameSink {
             topic,
@@ -199,9 +204,9 @@ fn open_output(
     let name = message_type(&topic)?;
     shm_types::with_message_type!(name, T => {
         Ok(Box::new(Output::<T>::new(node, topic)?) as Box<dyn AnyOutput>)
-    }, else Err(RuntimeError::Service {
+    }, else Err(OpenError::UnknownType {
         service: topic.name.to_string(),
-        what: format!("{name} is not a registered message type"),
+        type_name: name,
     }))
 }
 
@@ -214,7 +219,7 @@ struct Inputs<'a> {
     frame: Option<Frame>,
 }
 
-fn port_error(topic: &Topic, e: &RuntimeError) -> PortError {
+fn port_error(topic: &Topic, e: &dyn std::error::Error) -> PortError {
     PortError {
         topic: topic.name,
         what: e.to_string(),
@@ -316,7 +321,7 @@ fn wakes<P: Process>(topic: &Topic) -> bool {
 pub fn run<P: Process>(ctx: &ProcessCtx) -> Result<(), RuntimeError> {
     let params: P::Params = ctx.checked_params()?;
     let located = |what: String| {
-        RuntimeError::Other(format!(
+        RuntimeError::Process(format!(
             "{}: process \"{}\": {what}",
             ctx.graph.path.display(),
             ctx.spec.name

@@ -6,7 +6,7 @@ use iceoryx2::node::{Node as IoxNode, NodeBuilder, NodeState, NodeView};
 use iceoryx2::prelude::*;
 use shm_types::service::{self, Payload, Topic};
 
-use crate::RuntimeError;
+use crate::{NodeError, OpenError, RuntimeError};
 
 /// The iceoryx2 service type deftgrip uses: inter-process, shared memory.
 pub type Ipc = ipc::Service;
@@ -26,11 +26,11 @@ pub struct Node {
 pub fn graph_config(prefix: &str) -> Result<Config, RuntimeError> {
     let mut config = Config::global_config().clone();
     let file_prefix = format!("dg_{prefix}_");
-    config.global.prefix = FileName::new(file_prefix.as_bytes()).map_err(|e| {
-        RuntimeError::Node(format!(
-            "prefix \"{prefix}\" is not a valid file name: {e:?}"
-        ))
-    })?;
+    config.global.prefix =
+        FileName::new(file_prefix.as_bytes()).map_err(|source| NodeError::FilePrefix {
+            prefix: prefix.to_string(),
+            source,
+        })?;
     Ok(config)
 }
 
@@ -38,22 +38,24 @@ impl Node {
     /// Opens the node `name` with node id `id` (its index in the graph file) under `prefix`.
     pub fn open(prefix: &str, name: &str, id: u32) -> Result<Self, RuntimeError> {
         if !service::valid_prefix(prefix) {
-            return Err(RuntimeError::Node(format!(
-                "prefix \"{prefix}\" is not valid: use 1–32 ASCII letters, digits, '_' or '-'"
-            )));
+            return Err(NodeError::Prefix {
+                prefix: prefix.to_string(),
+            }
+            .into());
         }
         let config = graph_config(prefix)?;
-        let node_name = NodeName::new(name).map_err(|e| {
-            RuntimeError::Node(format!("\"{name}\" is not a valid node name: {e:?}"))
+        let node_name = NodeName::new(name).map_err(|source| NodeError::Name {
+            name: name.to_string(),
+            source,
         })?;
         let node = NodeBuilder::new()
             .name(&node_name)
             .config(&config)
             .create::<Ipc>()
-            .map_err(|e| {
-                RuntimeError::Node(format!(
-                    "cannot create node \"{name}\" under prefix \"{prefix}\": {e:?}"
-                ))
+            .map_err(|source| NodeError::Create {
+                name: name.to_string(),
+                prefix: prefix.to_string(),
+                source,
             })?;
         Ok(Node {
             node,
@@ -90,11 +92,11 @@ impl Node {
     }
 
     /// The iceoryx2 name of `topic` in this graph.
-    pub fn service_name(&self, topic: &Topic) -> Result<ServiceName, RuntimeError> {
+    pub fn service_name(&self, topic: &Topic) -> Result<ServiceName, OpenError> {
         let full = service::full_name(&self.prefix, topic);
-        ServiceName::new(&full).map_err(|e| RuntimeError::Service {
+        ServiceName::new(&full).map_err(|source| OpenError::Name {
             service: full,
-            what: format!("invalid name: {e:?}"),
+            source,
         })
     }
 }
@@ -164,10 +166,9 @@ pub fn list_nodes(prefix: &str) -> Result<Vec<NodeSeen>, RuntimeError> {
         });
         CallbackProgression::Continue
     })
-    .map_err(|e| {
-        RuntimeError::Node(format!(
-            "cannot list the nodes of graph \"{prefix}\": {e:?}"
-        ))
+    .map_err(|source| NodeError::List {
+        prefix: prefix.to_string(),
+        source,
     })?;
     Ok(seen)
 }
@@ -185,10 +186,9 @@ pub fn cleanup_dead_nodes(prefix: &str) -> Result<usize, RuntimeError> {
         }
         CallbackProgression::Continue
     })
-    .map_err(|e| {
-        RuntimeError::Node(format!(
-            "cannot list the nodes of graph \"{prefix}\": {e:?}"
-        ))
+    .map_err(|source| NodeError::List {
+        prefix: prefix.to_string(),
+        source,
     })?;
     Ok(cleaned)
 }

@@ -10,44 +10,71 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use iceoryx2::sample::Sample;
+use iceoryx2::service::builder::event::EventOpenOrCreateError;
+use iceoryx2::service::builder::publish_subscribe::{
+    PublishSubscribeCreateError, PublishSubscribeOpenError, PublishSubscribeOpenOrCreateError,
+};
 use shm_types::service::{Payload, Topic};
 use shm_types::{FrameHeader, Message, RejectReason, Stamp};
 
-use crate::RuntimeError;
 use crate::check::{InputCheck, InputCounts};
 use crate::clock::monotonic_ns;
+use crate::error::{OpenError, ReceiveError, SendError};
 use crate::node::{Ipc, MAX_NODES, MAX_SUBSCRIBERS, Node, buffer_size, max_publishers};
 
-fn service_err(node: &Node, topic: &Topic, what: impl core::fmt::Debug) -> RuntimeError {
-    RuntimeError::Service {
-        service: shm_types::service::full_name(node.prefix(), topic),
-        what: format!("{what:?}"),
-    }
+/// The full name of `topic` in `node`'s graph, for errors.
+fn full(node: &Node, topic: &Topic) -> String {
+    shm_types::service::full_name(node.prefix(), topic)
 }
 
-fn check_type<T: ZeroCopySend>(node: &Node, topic: &Topic) -> Result<(), RuntimeError> {
+fn check_type<T: ZeroCopySend>(node: &Node, topic: &Topic) -> Result<(), OpenError> {
     // SAFETY: `type_name` is unsafe only because iceoryx2 trusts it to describe the layout; we
     // just read it to compare with the service table.
     let name = unsafe { <T as ZeroCopySend>::type_name() };
     match topic.payload {
         Payload::Message(expected) if expected == name => Ok(()),
-        Payload::Message(expected) => Err(service_err(
-            node,
-            topic,
-            format!("carries {expected}, not {name}"),
-        )),
-        Payload::Frame => Err(service_err(
-            node,
-            topic,
-            "is a frame service; use FrameOutput/FrameInput",
-        )),
+        Payload::Message(expected) => Err(OpenError::WrongType {
+            service: full(node, topic),
+            carries: expected,
+            asked: name,
+        }),
+        Payload::Frame => Err(OpenError::FrameTopic {
+            service: full(node, topic),
+        }),
+    }
+}
+
+/// An iceoryx2 open-or-create error that can say the service hangs in creation.
+pub trait HangsInCreation {
+    /// The service exists but was never finished (its creator died half-way).
+    fn hangs_in_creation(&self) -> bool;
+}
+
+impl HangsInCreation for PublishSubscribeOpenOrCreateError {
+    fn hangs_in_creation(&self) -> bool {
+        matches!(
+            self,
+            Self::PublishSubscribeOpenError(PublishSubscribeOpenError::HangsInCreation)
+                | Self::PublishSubscribeCreateError(PublishSubscribeCreateError::HangsInCreation)
+        )
+    }
+}
+
+impl HangsInCreation for EventOpenOrCreateError {
+    fn hangs_in_creation(&self) -> bool {
+        matches!(
+            self,
+            Self::EventOpenError(
+                iceoryx2::service::builder::event::EventOpenError::HangsInCreation
+            )
+        )
     }
 }
 
 /// How often an open that failed with `HangsInCreation` is tried again (see [`open_retrying`]).
 pub const OPEN_RETRIES: u32 = 3;
 
-/// Runs `open` (an iceoryx2 `open_or_create`) and returns its service.
+/// Runs `open` (an iceoryx2 `open_or_create`) and returns its service, or its last error.
 ///
 /// A process killed while it created a service leaves the service unfinished; every open of it
 /// then waits iceoryx2's creation timeout (1 s) and fails with `HangsInCreation`, and stays
@@ -56,16 +83,16 @@ pub const OPEN_RETRIES: u32 = 3;
 /// ([`crate::node::remove_unfinished_services`]) and `open` is tried again, at most
 /// [`OPEN_RETRIES`] times. A service whose creator is alive is finished within the timeout and
 /// is never touched. Start-up only: the wait and the removal are not for a hot path.
-pub fn open_retrying<S, E: core::fmt::Debug>(
+pub fn open_retrying<S, E: HangsInCreation>(
     node: &Node,
     topic: &Topic,
     mut open: impl FnMut() -> Result<S, E>,
-) -> Result<S, RuntimeError> {
+) -> Result<S, E> {
     let mut tries = 0;
     loop {
         match open() {
             Ok(s) => return Ok(s),
-            Err(e) if tries < OPEN_RETRIES && format!("{e:?}").contains("HangsInCreation") => {
+            Err(e) if tries < OPEN_RETRIES && e.hangs_in_creation() => {
                 tries += 1;
                 let timeout = crate::node::creation_timeout(node.prefix());
                 let removed = crate::node::remove_unfinished_services(node.prefix(), timeout);
@@ -74,7 +101,7 @@ pub fn open_retrying<S, E: core::fmt::Debug>(
                     shm_types::service::full_name(node.prefix(), topic)
                 );
             }
-            Err(e) => return Err(service_err(node, topic, e)),
+            Err(e) => return Err(e),
         }
     }
 }
@@ -82,7 +109,7 @@ pub fn open_retrying<S, E: core::fmt::Debug>(
 fn events(
     node: &Node,
     topic: &Topic,
-) -> Result<iceoryx2::service::port_factory::event::PortFactory<Ipc>, RuntimeError> {
+) -> Result<iceoryx2::service::port_factory::event::PortFactory<Ipc>, OpenError> {
     let name = node.service_name(topic)?;
     open_retrying(node, topic, || {
         node.iceoryx()
@@ -93,6 +120,10 @@ fn events(
             .max_listeners(MAX_SUBSCRIBERS)
             .open_or_create()
     })
+    .map_err(|source| OpenError::Event {
+        service: full(node, topic),
+        source,
+    })
 }
 
 type PubSubFactory<T> = iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, T, ()>;
@@ -102,7 +133,7 @@ type PubSubFactory<T> = iceoryx2::service::port_factory::publish_subscribe::Port
 fn pubsub<T: Message + ZeroCopySend>(
     node: &Node,
     topic: &Topic,
-) -> Result<PubSubFactory<T>, RuntimeError> {
+) -> Result<PubSubFactory<T>, OpenError> {
     let name = node.service_name(topic)?;
     open_retrying(node, topic, || {
         node.iceoryx()
@@ -115,13 +146,17 @@ fn pubsub<T: Message + ZeroCopySend>(
             .history_size(0)
             .open_or_create()
     })
+    .map_err(|source| OpenError::Service {
+        service: full(node, topic),
+        source,
+    })
 }
 
 type FrameFactory =
     iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, [u8], FrameHeader>;
 
 /// Opens (or creates) a frame service: `[u8]` slices with a [`FrameHeader`].
-fn frames(node: &Node, topic: &Topic) -> Result<FrameFactory, RuntimeError> {
+fn frames(node: &Node, topic: &Topic) -> Result<FrameFactory, OpenError> {
     let name = node.service_name(topic)?;
     open_retrying(node, topic, || {
         node.iceoryx()
@@ -135,6 +170,10 @@ fn frames(node: &Node, topic: &Topic) -> Result<FrameFactory, RuntimeError> {
             .subscriber_max_borrowed_samples(2)
             .history_size(0)
             .open_or_create()
+    })
+    .map_err(|source| OpenError::Service {
+        service: full(node, topic),
+        source,
     })
 }
 
@@ -169,17 +208,24 @@ pub struct Output<T: Message + ZeroCopySend> {
 impl<T: Message + ZeroCopySend> Output<T> {
     /// Opens (or creates) the service and a publisher on it. A command service admits one
     /// publisher: a second one fails here.
-    pub fn new(node: &Node, topic: Topic) -> Result<Self, RuntimeError> {
+    pub fn new(node: &Node, topic: Topic) -> Result<Self, OpenError> {
         check_type::<T>(node, &topic)?;
         let service = pubsub::<T>(node, &topic)?;
-        let publisher = service
-            .publisher_builder()
-            .create()
-            .map_err(|e| service_err(node, &topic, e))?;
+        let publisher =
+            service
+                .publisher_builder()
+                .create()
+                .map_err(|source| OpenError::Publisher {
+                    service: full(node, &topic),
+                    source,
+                })?;
         let notifier = events(node, &topic)?
             .notifier_builder()
             .create()
-            .map_err(|e| service_err(node, &topic, e))?;
+            .map_err(|source| OpenError::Notifier {
+                service: full(node, &topic),
+                source,
+            })?;
         Ok(Output {
             service,
             publisher,
@@ -200,34 +246,41 @@ impl<T: Message + ZeroCopySend> Output<T> {
 
     /// Stamps (keeping `origin_ns`), seals a control message, publishes and notifies. Returns
     /// the stamp sent.
-    pub fn send(&mut self, mut msg: T) -> Result<Stamp, RuntimeError> {
+    pub fn send(&mut self, mut msg: T) -> Result<Stamp, SendError> {
         self.stamper.stamp(msg.stamp_mut());
         msg.seal_if_sealed();
-        let sample = self.publisher.loan_uninit().map_err(|e| self.err(e))?;
-        sample.write_payload(msg).send().map_err(|e| self.err(e))?;
-        self.notifier.notify().map_err(|e| self.err(e))?;
+        self.send_raw(msg)?;
         Ok(*msg.stamp())
     }
 
     /// Sends `msg` exactly as given: stamp, sequence and CRC untouched. Only for fault fixtures
     /// that must publish repeats, stale stamps or bad CRCs.
-    pub fn send_raw(&mut self, msg: T) -> Result<(), RuntimeError> {
-        let sample = self.publisher.loan_uninit().map_err(|e| self.err(e))?;
-        sample.write_payload(msg).send().map_err(|e| self.err(e))?;
-        self.notifier.notify().map_err(|e| self.err(e))?;
+    pub fn send_raw(&mut self, msg: T) -> Result<(), SendError> {
+        let service = || self.topic.name.to_string();
+        let sample = self
+            .publisher
+            .loan_uninit()
+            .map_err(|source| SendError::Loan {
+                service: service(),
+                source,
+            })?;
+        sample
+            .write_payload(msg)
+            .send()
+            .map_err(|source| SendError::Send {
+                service: service(),
+                source,
+            })?;
+        self.notifier.notify().map_err(|source| SendError::Notify {
+            service: service(),
+            source,
+        })?;
         Ok(())
     }
 
     /// The topic.
     pub fn topic(&self) -> &Topic {
         &self.topic
-    }
-
-    fn err(&self, e: impl core::fmt::Debug) -> RuntimeError {
-        RuntimeError::Service {
-            service: self.topic.name.to_string(),
-            what: format!("{e:?}"),
-        }
     }
 }
 
@@ -251,18 +304,24 @@ impl<T: Message + ZeroCopySend> Input<T> {
         node: &Node,
         topic: Topic,
         max_age: Option<core::time::Duration>,
-    ) -> Result<Self, RuntimeError> {
+    ) -> Result<Self, OpenError> {
         check_type::<T>(node, &topic)?;
         let service = pubsub::<T>(node, &topic)?;
         let subscriber = service
             .subscriber_builder()
             .buffer_size(buffer_size(&topic))
             .create()
-            .map_err(|e| service_err(node, &topic, e))?;
+            .map_err(|source| OpenError::Subscriber {
+                service: full(node, &topic),
+                source,
+            })?;
         let listener = events(node, &topic)?
             .listener_builder()
             .create()
-            .map_err(|e| service_err(node, &topic, e))?;
+            .map_err(|source| OpenError::Listener {
+                service: full(node, &topic),
+                source,
+            })?;
         Ok(Input {
             service,
             subscriber,
@@ -289,14 +348,14 @@ impl<T: Message + ZeroCopySend> Input<T> {
     }
 
     /// The next message that passes every check, rejected ones counted on the way.
-    pub fn receive(&self, now_ns: u64) -> Result<Option<T>, RuntimeError> {
+    pub fn receive(&self, now_ns: u64) -> Result<Option<T>, ReceiveError> {
         loop {
             let sample = self
                 .subscriber
                 .receive()
-                .map_err(|e| RuntimeError::Service {
+                .map_err(|source| ReceiveError::Port {
                     service: self.topic.name.to_string(),
-                    what: format!("{e:?}"),
+                    source,
                 })?;
             let Some(sample) = sample else {
                 return Ok(None);
@@ -309,7 +368,7 @@ impl<T: Message + ZeroCopySend> Input<T> {
     }
 
     /// The newest message that passes every check; older ones are checked and dropped.
-    pub fn latest(&self, now_ns: u64) -> Result<Option<T>, RuntimeError> {
+    pub fn latest(&self, now_ns: u64) -> Result<Option<T>, ReceiveError> {
         let mut newest = None;
         while let Some(msg) = self.receive(now_ns)? {
             newest = Some(msg);
@@ -345,9 +404,11 @@ pub struct FrameOutput {
 
 impl FrameOutput {
     /// Opens the frame service with room for frames of up to `max_bytes`.
-    pub fn new(node: &Node, topic: Topic, max_bytes: usize) -> Result<Self, RuntimeError> {
+    pub fn new(node: &Node, topic: Topic, max_bytes: usize) -> Result<Self, OpenError> {
         if topic.payload != Payload::Frame {
-            return Err(service_err(node, &topic, "is not a frame service"));
+            return Err(OpenError::MessageTopic {
+                service: full(node, &topic),
+            });
         }
         let service = frames(node, &topic)?;
         let publisher = service
@@ -355,11 +416,17 @@ impl FrameOutput {
             .initial_max_slice_len(max_bytes)
             .max_loaned_samples(2)
             .create()
-            .map_err(|e| service_err(node, &topic, e))?;
+            .map_err(|source| OpenError::Publisher {
+                service: full(node, &topic),
+                source,
+            })?;
         let notifier = events(node, &topic)?
             .notifier_builder()
             .create()
-            .map_err(|e| service_err(node, &topic, e))?;
+            .map_err(|source| OpenError::Notifier {
+                service: full(node, &topic),
+                source,
+            })?;
         Ok(FrameOutput {
             publisher,
             notifier,
@@ -380,22 +447,21 @@ impl FrameOutput {
         &mut self,
         len: usize,
         write: impl FnOnce(&mut FrameHeader, &mut [u8]) -> bool,
-    ) -> Result<Option<Stamp>, RuntimeError> {
+    ) -> Result<Option<Stamp>, SendError> {
+        let service = || self.topic.name.to_string();
         if len > self.max_bytes {
-            return Err(RuntimeError::Service {
-                service: self.topic.name.to_string(),
-                what: format!(
-                    "frame of {len} bytes exceeds the {} bytes the service was opened for",
-                    self.max_bytes
-                ),
+            return Err(SendError::TooLarge {
+                service: service(),
+                len,
+                max: self.max_bytes,
             });
         }
         let mut sample =
             self.publisher
                 .loan_slice_uninit(len)
-                .map_err(|e| RuntimeError::Service {
-                    service: self.topic.name.to_string(),
-                    what: format!("{e:?}"),
+                .map_err(|source| SendError::Loan {
+                    service: service(),
+                    source,
                 })?;
         let mut header = FrameHeader::default();
         let uninit: &mut [MaybeUninit<u8>] = sample.payload_mut();
@@ -411,13 +477,13 @@ impl FrameOutput {
         *sample.user_header_mut() = header;
         // SAFETY: see above: every byte is initialised, and `write` has now set the pixels.
         let sample = unsafe { sample.assume_init() };
-        sample.send().map_err(|e| RuntimeError::Service {
-            service: self.topic.name.to_string(),
-            what: format!("{e:?}"),
+        sample.send().map_err(|source| SendError::Send {
+            service: service(),
+            source,
         })?;
-        self.notifier.notify().map_err(|e| RuntimeError::Service {
-            service: self.topic.name.to_string(),
-            what: format!("{e:?}"),
+        self.notifier.notify().map_err(|source| SendError::Notify {
+            service: service(),
+            source,
         })?;
         Ok(Some(header.stamp))
     }
@@ -440,19 +506,28 @@ impl FrameInput {
         node: &Node,
         topic: Topic,
         max_age: Option<core::time::Duration>,
-    ) -> Result<Self, RuntimeError> {
+    ) -> Result<Self, OpenError> {
         if topic.payload != Payload::Frame {
-            return Err(service_err(node, &topic, "is not a frame service"));
+            return Err(OpenError::MessageTopic {
+                service: full(node, &topic),
+            });
         }
         let service = frames(node, &topic)?;
-        let subscriber = service
-            .subscriber_builder()
-            .create()
-            .map_err(|e| service_err(node, &topic, e))?;
+        let subscriber =
+            service
+                .subscriber_builder()
+                .create()
+                .map_err(|source| OpenError::Subscriber {
+                    service: full(node, &topic),
+                    source,
+                })?;
         let listener = events(node, &topic)?
             .listener_builder()
             .create()
-            .map_err(|e| service_err(node, &topic, e))?;
+            .map_err(|source| OpenError::Listener {
+                service: full(node, &topic),
+                source,
+            })?;
         Ok(FrameInput {
             subscriber,
             listener,
@@ -472,14 +547,14 @@ impl FrameInput {
 
     /// The newest frame that passes the stamp checks; older frames are released unread
     /// (counted as gaps by the sequence check when they are skipped).
-    pub fn latest(&self, now_ns: u64) -> Result<Option<Frame>, RuntimeError> {
+    pub fn latest(&self, now_ns: u64) -> Result<Option<Frame>, ReceiveError> {
         let mut newest: Option<Frame> = None;
         while let Some(frame) = self
             .subscriber
             .receive()
-            .map_err(|e| RuntimeError::Service {
+            .map_err(|source| ReceiveError::Port {
                 service: "camera/frame".into(),
-                what: format!("{e:?}"),
+                source,
             })?
         {
             newest = Some(frame);

@@ -97,13 +97,13 @@ pub fn main(
     let result = ProcessCtx::open(&args, &kind).and_then(|ctx| {
         let params: Params = ctx.params()?;
         let Release::Periodic(period) = ctx.spec.release else {
-            return Err(RuntimeError::Other("a fixture needs a period".into()));
+            return Err(RuntimeError::Process("a fixture needs a period".into()));
         };
         let topic = *ctx
             .spec
             .outputs
             .first()
-            .ok_or_else(|| RuntimeError::Other("a fixture needs an output".into()))?;
+            .ok_or_else(|| RuntimeError::Process("a fixture needs an output".into()))?;
         let mut out: Output<TactileSample> = Output::new(&ctx.node, topic)?;
         let mut liveness = Liveness::new(&ctx.node, ctx.grant.clone())?;
         let misbehave = params.misbehave();
@@ -130,7 +130,7 @@ pub fn main(
                 Send::Nothing => Ok(()),
             };
             if let Err(e) = sent {
-                failure = Some(e);
+                failure = Some(e.into());
                 return Flow::Stop;
             }
             if n >= params.count {

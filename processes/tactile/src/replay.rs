@@ -67,14 +67,14 @@ impl Recording {
             message,
         };
         let mut samples: Vec<shm_types::TactileSample> = Vec::new();
-        let info = recorder::read::read_file(path, |m| {
+        let info = recording::read::read_file(path, |m| {
             if m.topic == shm_types::service::TACTILE_SAMPLE.name {
-                samples.push(recorder::read::decode(m)?);
+                samples.push(recording::read::decode(m)?);
             }
             Ok(())
         })
         .map_err(|e| err(e.to_string()))?
-        .map_err(|e: recorder::read::ReadError| err(e.to_string()))?;
+        .map_err(|e: recording::read::ReadError| err(e.to_string()))?;
         let Some(first) = samples.first() else {
             return Err(err(format!(
                 "no tactile/sample messages in the recording; its topics: {}",
@@ -319,14 +319,14 @@ mod tests {
     #[test]
     fn an_mcap_recording_plays_its_tactile_samples_bit_for_bit_at_their_capture_times() {
         use bytemuck::Zeroable;
-        use recorder::writer::{ChannelDef, Recording as McapRecording, WriterOptions};
+        use recording::writer::{ChannelDef, Recording as McapRecording, WriterOptions};
         use shm_types::TactileSample;
 
         let dir = tempfile::tempdir().unwrap();
         let channels = vec![ChannelDef {
             topic: "tactile/sample".into(),
             schema_name: "deftgrip.TactileSample.v1".into(),
-            schema: recorder::encode::schema::<TactileSample>(),
+            schema: recording::encode::schema::<TactileSample>(),
         }];
         let options = WriterOptions {
             dir: dir.path().to_path_buf(),
@@ -346,7 +346,7 @@ mod tests {
             s.n_tactels = 2;
             s.force_n[0] = f32::from_bits(0x3f80_0001 + k as u32);
             s.force_n[1] = 0.3;
-            recorder::encode::encode(&s, &mut buf);
+            recording::encode::encode(&s, &mut buf);
             rec.write(0, k + 1, s.stamp.origin_ns, s.stamp.origin_ns, &buf)
                 .unwrap();
         }

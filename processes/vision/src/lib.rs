@@ -17,8 +17,9 @@
 //! During the approach, [`approach::ApproachWatch`] runs paper 002's collision detector
 //! ([`collision`], [`xmeans`]) on every 2nd frame after its indexes and publishes a `Collision`
 //! event with the colliding finger.
-//! [`overlay`] draws Figs. 4–5 style annotations, [`offline`] runs the same indexes over a
-//! video or image folder, [`bench`] measures frames per second.
+//! [`overlay`] draws Figs. 4–5 style annotations, [`bench`] measures frames per second;
+//! `deftgrip vision INPUT` (`launch/src/vision_offline.rs`) runs the same indexes over a video
+//! or image folder, so that this crate needs no camera backend.
 
 #![forbid(unsafe_code)]
 
@@ -26,7 +27,6 @@ pub mod approach;
 pub mod bench;
 pub mod collision;
 pub mod indexes;
-pub mod offline;
 pub mod overlay;
 pub mod params;
 pub mod pipeline;

@@ -18,7 +18,7 @@ fn main() -> ExitCode {
             .iter()
             .find(|i| i.topic == service::SMOKE_PING)
             .ok_or_else(|| {
-                RuntimeError::Other(format!(
+                RuntimeError::Process(format!(
                     "process \"{}\" needs smoke/ping as an input",
                     ctx.spec.name
                 ))
@@ -47,13 +47,13 @@ fn main() -> ExitCode {
                             (consumer.step(&sample, now), pong.as_mut())
                             && let Err(e) = out.send(echo)
                         {
-                            failure = Some(e);
+                            failure = Some(e.into());
                             return Flow::Stop;
                         }
                     }
                     Ok(None) => break,
                     Err(e) => {
-                        failure = Some(e);
+                        failure = Some(e.into());
                         return Flow::Stop;
                     }
                 }
@@ -96,7 +96,7 @@ fn main() -> ExitCode {
         };
         println!(
             "SUMMARY {}",
-            serde_json::to_string(&summary).map_err(|e| RuntimeError::Other(e.to_string()))?
+            serde_json::to_string(&summary).map_err(|e| RuntimeError::Process(e.to_string()))?
         );
         Ok(())
     })

@@ -11,7 +11,7 @@ fn main() -> ExitCode {
     runtime::process::main("smoke-producer", |ctx| {
         let params: ProducerParams = ctx.params()?;
         let Release::Periodic(period) = ctx.spec.release else {
-            return Err(RuntimeError::Other(format!(
+            return Err(RuntimeError::Process(format!(
                 "process \"{}\" needs a period",
                 ctx.spec.name
             )));
@@ -59,7 +59,7 @@ fn main() -> ExitCode {
                 }
                 if let Some(sample) = producer.step(now) {
                     if let Err(e) = ping.send(sample) {
-                        failure = Some(e);
+                        failure = Some(e.into());
                         return Flow::Stop;
                     }
                 } else if finished_at.is_none() {
@@ -107,7 +107,7 @@ fn main() -> ExitCode {
         };
         println!(
             "SUMMARY {}",
-            serde_json::to_string(&summary).map_err(|e| RuntimeError::Other(e.to_string()))?
+            serde_json::to_string(&summary).map_err(|e| RuntimeError::Process(e.to_string()))?
         );
         Ok(())
     })
