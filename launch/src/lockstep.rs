@@ -407,6 +407,17 @@ struct Node {
 }
 
 impl Node {
+    /// Entry `spec` as a `P` in its start state.
+    fn of<P: Process + 'static>(
+        params: &P::Params,
+        spec: &ProcessSpec,
+        physics_ns: u64,
+    ) -> Result<Node> {
+        let process =
+            P::new(params, spec).map_err(|e| anyhow!("process \"{}\": {e}", spec.name))?;
+        Node::new(process, spec, physics_ns)
+    }
+
     fn new<P: Process + 'static>(process: P, spec: &ProcessSpec, physics_ns: u64) -> Result<Node> {
         let timing = match spec.release {
             Release::Periodic(d) => {
@@ -516,9 +527,6 @@ impl Cell {
         }
         let e = &cfg.entries;
         let tick = cfg.periods.physics_ns;
-        let at = |spec: &ProcessSpec, err: &dyn std::fmt::Display| {
-            anyhow!("process \"{}\": {err}", spec.name)
-        };
         // The graph's order: its entries release in it when they fall on the same tick.
         let mut nodes = vec![Node::new(
             WorldProcess::presenting(&cfg.world, &cfg.object, cfg.world_publish_hz),
@@ -527,47 +535,19 @@ impl Cell {
         )?];
         let mut vision = None;
         if cfg.sensing.vision() {
-            nodes.push(Node::new(
-                Camera::new(&cfg.camera, &e.camera).map_err(|x| at(&e.camera, &x))?,
-                &e.camera,
-                tick,
-            )?);
+            nodes.push(Node::of::<Camera>(&cfg.camera, &e.camera, tick)?);
             vision = Some(nodes.len());
-            nodes.push(Node::new(
-                VisionProcess::new(&cfg.vision, &e.vision).map_err(|x| at(&e.vision, &x))?,
-                &e.vision,
-                tick,
-            )?);
+            nodes.push(Node::of::<VisionProcess>(&cfg.vision, &e.vision, tick)?);
         }
         if cfg.sensing.tactile() {
-            nodes.push(Node::new(
-                Tactile::new(&cfg.tactile, &e.tactile).map_err(|x| at(&e.tactile, &x))?,
-                &e.tactile,
-                tick,
-            )?);
-            nodes.push(Node::new(
-                Slip::new(&cfg.slip, &e.slip).map_err(|x| at(&e.slip, &x))?,
-                &e.slip,
-                tick,
-            )?);
+            nodes.push(Node::of::<Tactile>(&cfg.tactile, &e.tactile, tick)?);
+            nodes.push(Node::of::<Slip>(&cfg.slip, &e.slip, tick)?);
         }
         let grasp = nodes.len();
-        nodes.push(Node::new(
-            Grasp::new(&cfg.grasp, &e.grasp).map_err(|x| at(&e.grasp, &x))?,
-            &e.grasp,
-            tick,
-        )?);
+        nodes.push(Node::of::<Grasp>(&cfg.grasp, &e.grasp, tick)?);
         let actuator = nodes.len();
-        nodes.push(Node::new(
-            Actuator::new(&cfg.actuator, &e.actuator).map_err(|x| at(&e.actuator, &x))?,
-            &e.actuator,
-            tick,
-        )?);
-        nodes.push(Node::new(
-            Arm::new(&cfg.arm, &e.arm).map_err(|x| at(&e.arm, &x))?,
-            &e.arm,
-            tick,
-        )?);
+        nodes.push(Node::of::<Actuator>(&cfg.actuator, &e.actuator, tick)?);
+        nodes.push(Node::of::<Arm>(&cfg.arm, &e.arm, tick)?);
         let routes = nodes
             .iter()
             .map(|from| {

@@ -198,8 +198,8 @@ impl Default for GraspParams {
 
 impl GraspParams {
     /// Checks ranges; the message names the key and what is accepted.
-    pub fn validate(&self) -> Result<(), runtime::Invalid> {
-        use runtime::Invalid;
+    pub fn validate(&self) -> Result<(), contract::Invalid> {
+        use contract::Invalid;
         let positive = [
             ("close_speed_rad_s", self.close_speed_rad_s),
             ("approach_force_limit_n", self.approach_force_limit_n),
@@ -266,8 +266,8 @@ impl GraspParams {
     }
 }
 
-impl runtime::Validate for GraspParams {
-    fn validate_params(&self, _entry: &runtime::ProcessSpec) -> Result<(), runtime::Invalid> {
+impl contract::Validate for GraspParams {
+    fn validate_params(&self, _entry: &contract::ProcessSpec) -> Result<(), contract::Invalid> {
         self.validate()
     }
 }

@@ -3,8 +3,8 @@
 //! slip setpoint or a vision event is answered as it arrives, not at the next release. Stops
 //! when the configured picks are done.
 
-use runtime::contract::{InPort, Inbox, Outbox, Ports, Process, StepError, Wake};
-use runtime::{Flow, Invalid, ProcessSpec};
+use contract::{Flow, Invalid, ProcessSpec};
+use contract::{InPort, Inbox, Outbox, Ports, Process, StepError, Wake};
 use shm_types::service;
 use shm_types::{
     ActuatorState, ArmState, Phase, SafetyOrder, SafetyOrderKind, SlipState, VisionEvent,

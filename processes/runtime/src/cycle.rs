@@ -28,14 +28,7 @@ use crate::clock::monotonic_ns;
 use crate::node::Ipc;
 use crate::{LoopError, RuntimeError};
 
-/// What a step tells its loop.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Flow {
-    /// Keep going.
-    Continue,
-    /// Leave the loop (the process is done).
-    Stop,
-}
+pub use contract::Flow;
 
 /// Why a loop ended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -10,12 +10,9 @@
 
 pub mod check;
 pub mod clock;
-pub mod contract;
 pub mod cycle;
-pub mod duration;
 pub mod error;
 pub mod exec;
-pub mod graph;
 pub mod liveness;
 pub mod node;
 pub mod port;
@@ -24,6 +21,10 @@ pub mod rt;
 pub mod spawn;
 pub mod stats;
 
+/// The process contract and the graph file (the `deftgrip-contract` crate), re-exported:
+/// `runtime::contract::Process`, `runtime::graph::Graph`.
+pub use ::contract;
+pub use ::contract::{duration, graph};
 pub use check::{InputCheck, InputCounts};
 pub use clock::monotonic_ns;
 pub use cycle::{Exit, Flow, LoopStats, Tick, run_periodic, run_triggered};

@@ -126,6 +126,28 @@ fn events(
     })
 }
 
+/// The notifier that wakes `topic`'s listeners.
+fn notifier(node: &Node, topic: &Topic) -> Result<Notifier<Ipc>, OpenError> {
+    events(node, topic)?
+        .notifier_builder()
+        .create()
+        .map_err(|source| OpenError::Notifier {
+            service: full(node, topic),
+            source,
+        })
+}
+
+/// A listener woken by `topic`'s publishers.
+fn listener(node: &Node, topic: &Topic) -> Result<Listener<Ipc>, OpenError> {
+    events(node, topic)?
+        .listener_builder()
+        .create()
+        .map_err(|source| OpenError::Listener {
+            service: full(node, topic),
+            source,
+        })
+}
+
 type PubSubFactory<T> = iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, T, ()>;
 
 /// Opens (or creates) `topic` with the parameters every process uses for it, so that every
@@ -219,13 +241,7 @@ impl<T: Message + ZeroCopySend> Output<T> {
                     service: full(node, &topic),
                     source,
                 })?;
-        let notifier = events(node, &topic)?
-            .notifier_builder()
-            .create()
-            .map_err(|source| OpenError::Notifier {
-                service: full(node, &topic),
-                source,
-            })?;
+        let notifier = notifier(node, &topic)?;
         Ok(Output {
             service,
             publisher,
@@ -315,13 +331,7 @@ impl<T: Message + ZeroCopySend> Input<T> {
                 service: full(node, &topic),
                 source,
             })?;
-        let listener = events(node, &topic)?
-            .listener_builder()
-            .create()
-            .map_err(|source| OpenError::Listener {
-                service: full(node, &topic),
-                source,
-            })?;
+        let listener = listener(node, &topic)?;
         Ok(Input {
             service,
             subscriber,
@@ -420,13 +430,7 @@ impl FrameOutput {
                 service: full(node, &topic),
                 source,
             })?;
-        let notifier = events(node, &topic)?
-            .notifier_builder()
-            .create()
-            .map_err(|source| OpenError::Notifier {
-                service: full(node, &topic),
-                source,
-            })?;
+        let notifier = notifier(node, &topic)?;
         Ok(FrameOutput {
             publisher,
             notifier,
@@ -521,13 +525,7 @@ impl FrameInput {
                     service: full(node, &topic),
                     source,
                 })?;
-        let listener = events(node, &topic)?
-            .listener_builder()
-            .create()
-            .map_err(|source| OpenError::Listener {
-                service: full(node, &topic),
-                source,
-            })?;
+        let listener = listener(node, &topic)?;
         Ok(FrameInput {
             subscriber,
             listener,

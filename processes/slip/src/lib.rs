@@ -142,10 +142,11 @@ impl Default for SlipParams {
     }
 }
 
-impl runtime::Validate for SlipParams {
-    fn validate_params(&self, _entry: &runtime::ProcessSpec) -> Result<(), runtime::Invalid> {
-        self.validate()
-            .map_err(|e| runtime::Invalid::new(e.key, format!("{} given; {}", e.value, e.accepted)))
+impl contract::Validate for SlipParams {
+    fn validate_params(&self, _entry: &contract::ProcessSpec) -> Result<(), contract::Invalid> {
+        self.validate().map_err(|e| {
+            contract::Invalid::new(e.key, format!("{} given; {}", e.value, e.accepted))
+        })
     }
 }
 

@@ -4,8 +4,8 @@
 
 use std::time::Duration;
 
-use runtime::contract::{InPort, Inbox, Outbox, Ports, Process, StepError, Wake};
-use runtime::{Flow, Invalid, ProcessSpec};
+use contract::{Flow, Invalid, ProcessSpec};
+use contract::{InPort, Inbox, Outbox, Ports, Process, StepError, Wake};
 use shm_types::service;
 use shm_types::{Phase, PhaseEvent, ProcessState, RejectReason, SlipState, TactileSample};
 
@@ -141,8 +141,8 @@ impl Process for Slip {
 mod tests {
     use super::*;
     use bytemuck::Zeroable;
-    use runtime::Graph;
-    use runtime::contract::{Mailbox, Sent};
+    use contract::Graph;
+    use contract::{Mailbox, Sent};
     use shm_types::{AnyMessage, Message};
 
     const GRAPH: &str = r#"

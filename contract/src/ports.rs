@@ -1,26 +1,12 @@
-//! The one process contract: what a graph process is, whichever executor runs it.
-//!
-//! A process declares its typed params (read and checked from its `[process.params]` table),
-//! the ports it reads and writes, and a `step` that turns what waits in its inbox into what it
-//! sends, at a time it is given. `step` does no I/O of its own: the executor delivers and
-//! sends. Two executors run the contract from the same graph file:
-//!
-//! - the realtime executor ([`crate::exec`]): one OS process per graph entry, iceoryx2 ports,
-//!   the periodic or triggered loop of [`crate::cycle`], heartbeats;
-//! - the virtual-clock executor (`deftgrip trials`, `deftgrip run --virtual`): every process of
-//!   the graph stepped in one OS process on a virtual clock, with [`Mailbox`] as the inbox and
-//!   [`Sent`] as the outbox, and the hop delays measured on the realtime graph.
-//!
-//! The lifecycle follows copper-rs's task (`new` from the config, `process` per release,
-//! `stop`): `new` may fail with a located params error; `step` runs per release and must
-//! not allocate; `stop` reports.
+//! The ports, the inbox and outbox, and the `Process` trait; the virtual-clock executor's
+//! `Mailbox` and `Sent`.
 
 use std::collections::VecDeque;
 
 use shm_types::service::Topic;
 use shm_types::{AnyMessage, FrameHeader, Message, ProcessState, RejectReason};
 
-use crate::graph::{Invalid, ProcessSpec, Validate};
+use crate::graph::{Invalid, ProcessSpec, Release, Validate};
 
 /// An input a process declares.
 #[derive(Debug, Clone, Copy)]
@@ -112,7 +98,7 @@ impl Ports {
                 ));
             }
         }
-        if let crate::Release::Trigger(t) = entry.release
+        if let Release::Trigger(t) = entry.release
             && !entry.inputs.iter().any(|i| i.topic == t)
         {
             return Err(format!(
