@@ -6,7 +6,9 @@
 //! - **Releases** are the graph's: a periodic entry at every multiple of its `period` (ticks of
 //!   the world's physics period), with [`Wake::Input`] when a waking input arrives between
 //!   releases; a triggered entry by each waking input, and [`Wake::Late`] when none came within
-//!   its release deadline. Entries released on the same tick run in the graph's order.
+//!   its release deadline. Entries released on the same tick run in the graph's order. A
+//!   message is delivered at its own due time, between ticks too, and the entry it wakes runs
+//!   then: only the world's physics moves in whole ticks.
 //! - **Routing** is the graph's: a message goes to every entry whose inputs list its topic; a
 //!   frame goes to a reader only when the reader is not still busy with the frame before.
 //! - **Delays** are the realtime graph's, drawn from the delay model measured beside the graph
@@ -658,7 +660,20 @@ impl Cell {
             if now >= self.cfg.timeout_ns {
                 break;
             }
-            now += tick;
+            // Between two ticks, every message is delivered at its own due time (and the
+            // receivers it wakes run then), not rounded up to the next tick: a hop of 0.1 ms
+            // takes 0.1 ms, as on the realtime graph.
+            let next = now + tick;
+            while let Some(due) = self
+                .queue
+                .iter()
+                .map(|m| m.due_ns)
+                .filter(|&d| d < next)
+                .min()
+            {
+                self.deliver(due)?;
+            }
+            now = next;
         }
         let t = self.world().world().truth();
         let flag = |bit| t.flags & bit != 0;
