@@ -353,8 +353,8 @@ pub fn remove_empty_segments(prefix: &str, min_age: std::time::Duration) -> usiz
     removed
 }
 
-/// Removes every file of graph `prefix` from `/dev/shm` and from iceoryx2's folder (its
-/// services and its nodes' tags), for a graph of which nothing runs any more: the end of a
+/// Removes every file of graph `prefix` from `/dev/shm` and from iceoryx2's folder (its event
+/// sockets, its services, its nodes' tags and monitors), for a graph of which nothing runs any more: the end of a
 /// test. iceoryx2 itself keeps the node counter of a prefix (`….global_mgmt`) after the last
 /// node, and a killed process's resources until a clean-up. Returns how many were removed.
 pub fn remove_graph_files(prefix: &str) -> usize {
@@ -373,7 +373,10 @@ pub fn remove_graph_files(prefix: &str) -> usize {
     let mut removed = remove_in(Path::new("/dev/shm"));
     if let Ok(config) = graph_config(prefix) {
         let root = PathBuf::from(config.global.root_path().to_string());
+        // Event sockets live in the root, a killed node's monitor files beside the node folders.
+        removed += remove_in(&root);
         removed += remove_in(&root.join("services"));
+        removed += remove_in(&root.join("nodes"));
         if let Ok(nodes) = std::fs::read_dir(root.join("nodes")) {
             for node in nodes.flatten() {
                 removed += remove_in(&node.path());
@@ -463,5 +466,31 @@ mod tests {
         assert!(list_nodes(&prefix).unwrap().is_empty());
         // The graph-wide management segment the child's node created stays with the prefix.
         assert!(remove_graph_files(&prefix) >= 1);
+    }
+
+    #[test]
+    fn the_graph_files_in_iceoryx2s_folder_go_with_the_prefix_and_no_others() {
+        let prefix = format!("t_files_{}", std::process::id());
+        let root = std::path::PathBuf::from(
+            graph_config(&prefix)
+                .unwrap()
+                .global
+                .root_path()
+                .to_string(),
+        );
+        std::fs::create_dir_all(root.join("nodes")).unwrap();
+        let ours = [
+            root.join(format!("dg_{prefix}_1.event")),
+            root.join("nodes")
+                .join(format!("dg_{prefix}_2.node_monitor")),
+        ];
+        let other = root.join(format!("dg_{prefix}x_3.event"));
+        for f in ours.iter().chain([&other]) {
+            std::fs::write(f, b"").unwrap();
+        }
+        assert_eq!(remove_graph_files(&prefix), 2);
+        assert!(ours.iter().all(|f| !f.exists()));
+        assert!(other.exists(), "another prefix's file was removed");
+        std::fs::remove_file(other).unwrap();
     }
 }
