@@ -114,7 +114,10 @@ pub struct SlipParams {
     /// tactel) is not read as slip; then m fresh samples refill the buffers. Milliseconds; 0 =
     /// no blanking. Default 50 ms: m = 5 sample periods at 100 Hz, the settling time of the
     /// cell's force loop. Only a rise that could read as slip blanks (the rises since the last
-    /// blanking add up to at least [`Regulator::readable_rise_n`]).
+    /// blanking add up to at least [`Regulator::readable_rise_n`]). The window ends at the
+    /// sample nearest to its end (within half a sample interval), so a sample stamped a few
+    /// microseconds early by a real sampler's wake-up jitter is not blanked a whole period
+    /// longer than one stamped on time.
     pub blank_after_increase_ms: u64,
     /// At the end of probing every d_i^max is raised to at least this fraction of the largest
     /// d_j^max (and to `d_max_floor_n`), so a tactel that saw only noise does not amplify it in
@@ -456,6 +459,8 @@ pub struct Regulator {
     desired_n: f32,
     beta_sum: f64,
     blank_until_ns: Option<u64>,
+    /// Stamp of the sample before, for the sample interval that ends a blanking window.
+    previous_ns: Option<u64>,
     /// F_G when the detector was last blanked (or the lift began): rises are measured from it.
     blanked_at_n: f32,
     /// The smallest rise of F_G that can read as slip, from d_max (0 before probing ends).
@@ -478,6 +483,7 @@ impl Regulator {
             desired_n: params.desired_n,
             beta_sum: 0.0,
             blank_until_ns: None,
+            previous_ns: None,
             blanked_at_n: params.desired_n,
             readable_rise_n: 0.0,
             x: Matrix::zeros(params.buffer_m, params.n_tactels),
@@ -604,8 +610,15 @@ impl Regulator {
             self.stage = Stage::Calibrated;
         }
 
-        // After an increase of F_G the hand is applying it: that ramp is excluded from D_i.
-        let blanking = self.blank_until_ns.is_some_and(|end| now_ns < end);
+        // After an increase of F_G the hand is applying it: that ramp is excluded from D_i. The
+        // window ends at the sample nearest to its end: half a sample interval of tolerance.
+        let half_interval = self
+            .previous_ns
+            .map_or(0, |before| now_ns.saturating_sub(before) / 2);
+        self.previous_ns = Some(now_ns);
+        let blanking = self
+            .blank_until_ns
+            .is_some_and(|end| now_ns.saturating_add(half_interval) < end);
         if !blanking {
             self.blank_until_ns = None;
         }

@@ -513,6 +513,21 @@ fn run_force_loop(
     slip_to: usize,
     samples: usize,
 ) -> Vec<SlipState> {
+    run_force_loop_stamped(p, tau_ms, slip_n, slip_from, slip_to, samples, |k| {
+        k as u64 * 10 * MS
+    })
+}
+
+/// [`run_force_loop`] with sample `k` stamped `stamp(k)` (a real sampler's wake-up jitter).
+fn run_force_loop_stamped(
+    p: &SlipParams,
+    tau_ms: f64,
+    slip_n: f32,
+    slip_from: usize,
+    slip_to: usize,
+    samples: usize,
+    stamp: impl Fn(usize) -> u64,
+) -> Vec<SlipState> {
     let mut r = Regulator::new(p).unwrap();
     let mut noise = Noise(11);
     r.start_probe(0);
@@ -520,7 +535,7 @@ fn run_force_loop(
     let mut setpoint = 2.0f64;
     let mut out = Vec::new();
     for k in 0..samples + 10 {
-        let t = k as u64 * 10 * MS;
+        let t = stamp(k);
         if k < 6 {
             force = (1.5 + 0.1 * k as f64).min(2.0);
         } else {
@@ -623,6 +638,22 @@ fn a_slip_that_goes_on_through_the_blanking_window_is_caught_after_it() {
         up.iter().all(|&k| k < 62),
         "nothing after the slip ended and the last ramp settled: {up:?}"
     );
+}
+
+#[test]
+fn a_sample_stamped_a_little_early_ends_the_blanking_window_as_one_on_time() {
+    // A realtime sampler's stamps jitter by tens of microseconds around the 10 ms grid. The
+    // sample 50 ms after an increase, stamped 40 µs early, still ends the window: the slip is
+    // caught again at sample 29 as with exact stamps, not one period later.
+    let p = SlipParams {
+        probe_ms: 50,
+        ..SlipParams::default()
+    };
+    let exact = increases(&run_force_loop(&p, 15.0, 0.05, 20, 60, 120));
+    let jitter = |k: usize| k as u64 * 10 * MS + [40_000, 0, 25_000, 10_000][k % 4] - 20_000;
+    let jittered = increases(&run_force_loop_stamped(&p, 15.0, 0.05, 20, 60, 120, jitter));
+    assert_eq!(&exact[..4], &[20, 29, 38, 47], "{exact:?}");
+    assert_eq!(&jittered[..4], &exact[..4], "{jittered:?}");
 }
 
 /// Hand 2 (n = 16): tactels 7 and 8 sit under the centre of pressure and see the squeeze
