@@ -369,6 +369,7 @@ trait Stepper {
     ) -> Result<runtime::Flow, runtime::contract::StepError>;
     fn ports(&self) -> Ports;
     fn as_any(&self) -> &dyn Any;
+    fn as_any_mut(&mut self) -> &mut dyn Any;
 }
 
 impl<P: Process + 'static> Stepper for P {
@@ -385,6 +386,9 @@ impl<P: Process + 'static> Stepper for P {
         P::PORTS
     }
     fn as_any(&self) -> &dyn Any {
+        self
+    }
+    fn as_any_mut(&mut self) -> &mut dyn Any {
         self
     }
 }
@@ -457,6 +461,10 @@ impl Node {
     fn get<P: 'static>(&self) -> Option<&P> {
         self.process.as_any().downcast_ref::<P>()
     }
+
+    fn get_mut<P: 'static>(&mut self) -> Option<&mut P> {
+        self.process.as_any_mut().downcast_mut::<P>()
+    }
 }
 
 /// What travels from one entry to another.
@@ -478,6 +486,8 @@ struct InFlight {
 /// routed to the entries whose graph inputs list its topic.
 pub struct Cell {
     cfg: CellConfig,
+    /// The virtual clock, ns.
+    now_ns: u64,
     nodes: Vec<Node>,
     /// Which nodes are the world, the grasp machine, the actuator and vision.
     world: usize,
@@ -496,6 +506,9 @@ pub struct Cell {
     /// Pixel buffers of frames delivered, reused.
     spare_frames: Vec<Vec<u8>>,
     trace: Option<Vec<FrameTrace>>,
+    /// Every message sent, with its send time and sender (tests only).
+    #[cfg(test)]
+    messages: Option<Vec<(u64, usize, &'static str, AnyMessage)>>,
     stop_index: Option<u32>,
     stop_grip_n: f32,
     held_seen: bool,
@@ -509,6 +522,20 @@ pub struct Cell {
 impl Cell {
     /// A cell in its start state: arm at the pre-grasp pose, hand open.
     pub fn new(cfg: &CellConfig) -> Result<Cell> {
+        let job = Node::of::<Grasp>(&cfg.grasp, &cfg.entries.grasp, cfg.periods.physics_ns)?;
+        Cell::build(cfg, job)
+    }
+
+    /// The same cell with `job` in the grasp machine's place: released as the grasp entry is,
+    /// its outputs routed to the grasp entry's readers and the grasp entry's inputs to it. A
+    /// trial protocol that is not a pick (paper 001's lift rig) drives the graph's other
+    /// processes through it, and [`Cell::tick`] steps the cell.
+    pub fn with_job<P: Process + 'static>(cfg: &CellConfig, job: P) -> Result<Cell> {
+        let job = Node::new(job, &cfg.entries.grasp, cfg.periods.physics_ns)?;
+        Cell::build(cfg, job)
+    }
+
+    fn build(cfg: &CellConfig, job: Node) -> Result<Cell> {
         cfg.world
             .validate()
             .map_err(|e| anyhow!("world config: {e}"))?;
@@ -546,7 +573,7 @@ impl Cell {
             nodes.push(Node::of::<Slip>(&cfg.slip, &e.slip, tick)?);
         }
         let grasp = nodes.len();
-        nodes.push(Node::of::<Grasp>(&cfg.grasp, &e.grasp, tick)?);
+        nodes.push(job);
         let actuator = nodes.len();
         nodes.push(Node::of::<Actuator>(&cfg.actuator, &e.actuator, tick)?);
         nodes.push(Node::of::<Arm>(&cfg.arm, &e.arm, tick)?);
@@ -570,6 +597,7 @@ impl Cell {
             })
             .collect();
         Ok(Cell {
+            now_ns: 0,
             nodes,
             world: 0,
             grasp,
@@ -583,6 +611,8 @@ impl Cell {
             lane_due_ns: Vec::with_capacity(32),
             spare_frames: Vec::new(),
             trace: None,
+            #[cfg(test)]
+            messages: None,
             stop_index: None,
             stop_grip_n: 0.0,
             held_seen: false,
@@ -616,6 +646,91 @@ impl Cell {
             .expect("node 0 is the world")
     }
 
+    /// The simulated world (its ground truth judges a trial).
+    pub fn world_state(&self) -> &World {
+        self.world().world()
+    }
+
+    /// The simulated world, for a trial's disturbance (paper 001's pull).
+    pub fn world_state_mut(&mut self) -> &mut World {
+        self.nodes[self.world]
+            .get_mut::<WorldProcess>()
+            .expect("node 0 is the world")
+            .world_mut()
+    }
+
+    /// The first stepped process of type `P` (the job, the slip regulator, …).
+    pub fn process<P: 'static>(&self) -> Option<&P> {
+        self.nodes.iter().find_map(Node::get::<P>)
+    }
+
+    /// Changes the job (see [`Cell::with_job`]) with `change`, then releases it at once
+    /// ([`Wake::Input`]) so what `change` queued is sent now, not at its next release.
+    pub fn with_job_mut<P: 'static, R>(&mut self, change: impl FnOnce(&mut P) -> R) -> Result<R> {
+        let job = self.nodes[self.grasp]
+            .get_mut::<P>()
+            .ok_or_else(|| anyhow!("the cell's job is not a {}", std::any::type_name::<P>()))?;
+        let r = change(job);
+        self.step(self.grasp, Wake::Input, self.now_ns)?;
+        self.deliver(self.now_ns)?;
+        Ok(r)
+    }
+
+    /// The virtual clock, ns.
+    pub fn now_ns(&self) -> u64 {
+        self.now_ns
+    }
+
+    /// Advances the cell by one physics tick: releases every entry due now, then delivers what
+    /// falls due before the next tick (see [`Cell::run_pick`]).
+    pub fn tick(&mut self) -> Result<()> {
+        self.release_due()?;
+        self.advance()
+    }
+
+    /// Delivers what is due now and releases every entry due at this tick, in graph order.
+    fn release_due(&mut self) -> Result<()> {
+        let now = self.now_ns;
+        self.deliver(now)?;
+        for i in 0..self.nodes.len() {
+            let due = match self.nodes[i].timing {
+                Timing::Periodic { period_ns } => {
+                    now.is_multiple_of(period_ns).then_some(Wake::Release)
+                }
+                Timing::Triggered {
+                    deadline_ns: Some(d),
+                } => (now >= self.nodes[i].released_ns + d).then_some(Wake::Late),
+                Timing::Triggered { deadline_ns: None } => None,
+            };
+            if let Some(wake) = due {
+                self.step(i, wake, now)?;
+                self.deliver(now)?;
+            }
+        }
+        if self.world().world().truth().flags & WorldTruth::HELD != 0 {
+            self.held_seen = true;
+        }
+        Ok(())
+    }
+
+    /// Delivers every message due before the next tick at its own due time (the receivers it
+    /// wakes run then), then moves the clock to the next tick: a hop of 0.1 ms takes 0.1 ms,
+    /// as on the realtime graph; only the world's physics moves in whole ticks.
+    fn advance(&mut self) -> Result<()> {
+        let next = self.now_ns + self.cfg.periods.physics_ns;
+        while let Some(due) = self
+            .queue
+            .iter()
+            .map(|m| m.due_ns)
+            .filter(|&d| d < next)
+            .min()
+        {
+            self.deliver(due)?;
+        }
+        self.now_ns = next;
+        Ok(())
+    }
+
     fn machine(&self) -> &grasp::GraspMachine {
         self.nodes[self.grasp]
             .get::<Grasp>()
@@ -626,29 +741,12 @@ impl Cell {
     /// Runs one pick-and-place until the end of the trajectory (the grasp machine enters
     /// `Place`), a failed grasp, or the timeout, and judges it from the ground truth.
     pub fn run_pick(&mut self) -> Result<PickOutcome> {
-        let tick = self.cfg.periods.physics_ns;
-        let mut now = 0u64;
+        if self.nodes[self.grasp].get::<Grasp>().is_none() {
+            bail!("run_pick needs the grasp machine as the cell's job; step a trial's own job with Cell::tick");
+        }
         let mut reached_end = false;
         loop {
-            self.deliver(now)?;
-            for i in 0..self.nodes.len() {
-                let due = match self.nodes[i].timing {
-                    Timing::Periodic { period_ns } => {
-                        now.is_multiple_of(period_ns).then_some(Wake::Release)
-                    }
-                    Timing::Triggered {
-                        deadline_ns: Some(d),
-                    } => (now >= self.nodes[i].released_ns + d).then_some(Wake::Late),
-                    Timing::Triggered { deadline_ns: None } => None,
-                };
-                if let Some(wake) = due {
-                    self.step(i, wake, now)?;
-                    self.deliver(now)?;
-                }
-            }
-            if self.world().world().truth().flags & WorldTruth::HELD != 0 {
-                self.held_seen = true;
-            }
+            self.release_due()?;
             match self.machine().phase() {
                 Phase::Place | Phase::Release => {
                     reached_end = true;
@@ -657,23 +755,10 @@ impl Cell {
                 Phase::Failed => break,
                 _ => {}
             }
-            if now >= self.cfg.timeout_ns {
+            if self.now_ns >= self.cfg.timeout_ns {
                 break;
             }
-            // Between two ticks, every message is delivered at its own due time (and the
-            // receivers it wakes run then), not rounded up to the next tick: a hop of 0.1 ms
-            // takes 0.1 ms, as on the realtime graph.
-            let next = now + tick;
-            while let Some(due) = self
-                .queue
-                .iter()
-                .map(|m| m.due_ns)
-                .filter(|&d| d < next)
-                .min()
-            {
-                self.deliver(due)?;
-            }
-            now = next;
+            self.advance()?;
         }
         let t = self.world().world().truth();
         let flag = |bit| t.flags & bit != 0;
@@ -717,6 +802,10 @@ impl Cell {
             .step(wake, now, &mut node.inbox, &mut self.sent)
             .map_err(|e| anyhow!("{}: {e}", node.spec.name))?;
         self.observe(i)?;
+        #[cfg(test)]
+        if let Some(log) = self.messages.as_mut() {
+            log.extend(self.sent.messages.iter().map(|&(t, m)| (now, i, t, m)));
+        }
         for k in 0..self.sent.messages.len() {
             let (topic, msg) = self.sent.messages[k];
             for r in 0..self.routes[i].len() {
@@ -1173,6 +1262,69 @@ pub(crate) mod tests {
         assert!(e.contains("640") && e.contains("320"), "{e}");
     }
 
+    /// Prints the messages of one pick (debugging aid):
+    /// `DEFTGRIP_PICK=lunch_cup:12 cargo test -p deftgrip -- --ignored --nocapture message_timeline`.
+    #[test]
+    #[ignore = "prints a pick's messages"]
+    fn message_timeline() {
+        use std::fmt::Write as _;
+        let pick = std::env::var("DEFTGRIP_PICK").unwrap_or_else(|_| "lunch_cup:12".into());
+        let (name, seeds) = pick.split_once(':').unwrap();
+        let brief = std::env::var("DEFTGRIP_BRIEF").is_ok();
+        for seed in seeds.split(',') {
+            let cfg = config(name, Sensing::Both, seed.parse().unwrap());
+            let mut cell = Cell::new(&cfg).unwrap();
+            cell.messages = Some(Vec::new());
+            let o = cell.run_pick().unwrap();
+            println!("== {name} {seed}: success {} damaged {} peak {:.1}", o.success, o.damaged, o.peak_force_n);
+            let mut last_truth = 0;
+            let mut lift = None;
+            let mut line_out = String::new();
+            for (t, i, topic, m) in cell.messages.take().unwrap() {
+                let who = &cell.nodes[i].spec.name;
+                if let AnyMessage::PhaseEvent(e) = m
+                    && e.to == Phase::Transport.code()
+                {
+                    lift = Some(t);
+                }
+                if brief {
+                    if let (Some(l), AnyMessage::SlipState(s)) = (lift, m)
+                        && s.beta > 0.0
+                        && t < l + 400 * MS
+                    {
+                        let _ = write!(line_out, " {}:{:.1}→{:.2}", (t - l) / MS, s.beta, s.setpoint_n);
+                    }
+                    if let (Some(l), AnyMessage::VisionEvent(e)) = (lift, m)
+                        && t < l + 400 * MS
+                    {
+                        let _ = write!(line_out, " {}:v{}", (t - l) / MS, e.kind);
+                    }
+                    continue;
+                }
+                let line = match m {
+                    AnyMessage::GripCommand(c) => format!("grip {:.3} cause {}", c.force_n, c.cause),
+                    AnyMessage::SlipState(s) if s.beta > 0.0 || s.setpoint_n != 0.0 => {
+                        format!("beta {:.2} setpoint {:.3}", s.beta, s.setpoint_n)
+                    }
+                    AnyMessage::PhaseEvent(e) => format!("phase {} -> {}", e.from, e.to),
+                    AnyMessage::VisionEvent(e) => format!("vision event {}", e.kind),
+                    AnyMessage::WorldTruth(w) if t >= last_truth + 10 * MS => {
+                        last_truth = t;
+                        format!(
+                            "truth F {:.2}/{:.2} slip {:.2} mm/s flags {:#x}",
+                            w.force_n[0], w.force_n[1], w.slip_speed_mm_s, w.flags
+                        )
+                    }
+                    _ => continue,
+                };
+                println!("{:.4} {who:9} {topic:22} {line}", t as f64 * 1e-9);
+            }
+            if brief {
+                println!("  {line_out}");
+            }
+        }
+    }
+
     /// Prints the per-frame indexes of one pick of every paper-000 food (calibration aid):
     /// `DEFTGRIP_TRACE=boiled_egg_a cargo test -p deftgrip --release -- --ignored --nocapture`.
     #[test]
@@ -1211,3 +1363,4 @@ pub(crate) mod tests {
         }
     }
 }
+

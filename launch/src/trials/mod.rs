@@ -73,7 +73,7 @@ pub fn command(args: &TrialsArgs) -> Result<ExitCode> {
         "1" => {
             let report = paper001::run(&paper001::Paper001Options {
                 seed: args.seed,
-                ..paper001::Paper001Options::default()
+                ..paper001::Paper001Options::new(graph)
             })?;
             for p in report.write(&args.out)? {
                 println!("wrote {}", p.display());

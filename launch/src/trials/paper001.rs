@@ -1,8 +1,10 @@
-//! `deftgrip trials --paper 001`: paper 001's experiments (§VI–VII) on the simulated cell,
-//! lock-stepped in-process (no realtime processes): the world advances 10 ms, the tactels are
-//! read (100 Hz, as the paper's FSRs), the same `slip::Regulator::step` as the realtime process
-//! runs, and its setpoint goes to the hand as a Force command. The world's ground truth (slip
-//! speed, drop, crush) judges every repetition.
+//! `deftgrip trials --paper 001`: paper 001's experiments (§VI–VII) on the virtual cell of a
+//! graph file (`--graph`, default `launch/graphs/sim-cell.toml`): the graph's own world,
+//! tactile sampler, slip regulator, actuator and arm stepped on the virtual clock with the
+//! graph's periods and measured delays ([`crate::lockstep`]), and paper 001's lift rig
+//! ([`Rig`]) in the grasp machine's place: approach, close, probe, static hold, lift, and with
+//! the regulator on, every new F_G of the slip process sent to the hand as a Force command. The
+//! world's ground truth (slip speed, drop, crush) judges every repetition.
 //!
 //! Writes `docs/results/paper-001.md`, `docs/results/paper-001.json` (one record per row:
 //! experiment, metric, paper value, deftgrip value, repetitions) and `docs/img/paper-001-*.png`.
@@ -12,32 +14,46 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, anyhow};
 use bytemuck::Zeroable;
+use grasp::Sensing;
+use runtime::contract::{InPort, Inbox, Invalid, Outbox, Ports, Process, StepError, Wake};
+use runtime::graph::{Graph, ProcessSpec};
 use serde::Serialize;
+use shm_types::service;
 use shm_types::{
-    ArmCommand, ArmCommandKind, ArmMode, GripCommand, GripMode, SlipState, Stamp, TactileSample,
-    WorldTruth,
+    ActuatorState, ArmCommand, CommandCause, ArmCommandKind, ArmMode, ArmState, GripCommand, GripMode, Phase,
+    PhaseEvent, SlipState, Stamp, WorldTruth,
 };
-use slip::{Covariance, Regulator, SlipParams, Stage};
+use slip::process::Slip;
+use slip::{Covariance, SlipParams, Stage};
 use world::config::Waypoint;
-use world::{ObjectSpec, World, WorldConfig};
+use world::ObjectSpec;
 
-/// Tactile period: 100 Hz (paper 001 §V).
-const TACTILE_NS: u64 = 10_000_000;
+use crate::lockstep::{Cell, CellConfig};
+
+/// Tactile period: 100 Hz (paper 001 §V), seconds.
+const TACTILE_S: f64 = 0.01;
 /// Truth slip speed above which the object counts as slipping, mm/s.
 const SLIPPING_MM_S: f32 = 1.0;
 
 /// What to run.
 #[derive(Debug, Clone)]
 pub struct Paper001Options {
+    /// The graph whose cell runs the experiments.
+    pub graph: Graph,
     /// First seed; repetition k uses `seed + k`.
     pub seed: u64,
     /// Repetitions divided by this (1 = the paper's counts), for quick looks.
     pub divide: usize,
 }
 
-impl Default for Paper001Options {
-    fn default() -> Self {
-        Paper001Options { seed: 1, divide: 1 }
+impl Paper001Options {
+    /// The paper's repetitions on `graph`'s cell, seeds from 1.
+    pub fn new(graph: Graph) -> Self {
+        Paper001Options {
+            graph,
+            seed: 1,
+            divide: 1,
+        }
     }
 }
 
@@ -87,25 +103,160 @@ pub struct Report {
     pub settings: String,
 }
 
-fn grip_cmd(mode: GripMode, force_n: f32, now_ns: u64) -> GripCommand {
-    let mut c = GripCommand::zeroed();
-    c.stamp = Stamp::captured_at(now_ns);
-    c.mode = mode.code();
-    c.force_n = force_n;
-    c.speed_rad_s = 1.0;
-    c.position_rad = -0.3;
-    c
+/// Paper 001's lift rig in the grasp machine's place (§VI–VII): what the experimenter and the
+/// paper's controller did — approach, close, probe, hold, lift, and, when `regulate` is on, each
+/// new F_G of the slip process sent to the hand as a Force command (eq. 9 in the loop). It is a
+/// process on the contract, so the graph's own tactile sampler, slip regulator, actuator and
+/// arm run the experiment, with the graph's periods and measured delays; the harness queues what
+/// the protocol orders next ([`Rigged`]).
+#[derive(Debug)]
+pub struct Rig {
+    phases: Vec<PhaseEvent>,
+    grips: Vec<GripCommand>,
+    arms: Vec<ArmCommand>,
+    regulate: bool,
+    lifting: bool,
+    commanded_n: f32,
+    /// The standing grip, sent again with a fresh stamp when none went out for `refresh_ns`
+    /// (the grasp entry's `refresh_ms`), as the grasp machine does: the actuator's watchdog
+    /// holds a hand that hears nothing.
+    standing: Option<GripCommand>,
+    sent_ns: u64,
+    refresh_ns: u64,
+    /// Slip states received since the harness last took them.
+    states: Vec<SlipState>,
+    phase: Phase,
 }
 
-fn arm_run(segment: u32, now_ns: u64) -> ArmCommand {
-    let mut c = ArmCommand::zeroed();
-    c.stamp = Stamp::captured_at(now_ns);
-    c.kind = ArmCommandKind::Run.code();
-    c.segment = segment;
-    c
+impl Default for Rig {
+    fn default() -> Self {
+        Rig {
+            phases: Vec::new(),
+            grips: Vec::new(),
+            arms: Vec::new(),
+            regulate: false,
+            lifting: false,
+            commanded_n: 0.0,
+            standing: None,
+            sent_ns: 0,
+            refresh_ns: 20_000_000,
+            states: Vec::new(),
+            phase: Phase::Idle,
+        }
+    }
 }
 
-/// One logged tick.
+/// The rig has nothing to configure: the protocol is the harness's.
+#[derive(Debug, Clone, Default, serde::Deserialize)]
+pub struct RigParams {}
+
+impl runtime::Validate for RigParams {
+    fn validate_params(&self, _entry: &ProcessSpec) -> Result<(), Invalid> {
+        Ok(())
+    }
+}
+
+impl Rig {
+    fn grip(&mut self, mode: GripMode, cause: CommandCause, force_n: f32, now_ns: u64) {
+        let mut c = GripCommand::zeroed();
+        c.stamp = Stamp::captured_at(now_ns);
+        c.mode = mode.code();
+        c.cause = cause.code();
+        c.force_n = force_n;
+        c.speed_rad_s = 1.0;
+        c.position_rad = -0.3;
+        self.commanded_n = force_n;
+        self.grips.push(c);
+    }
+
+    fn run(&mut self, segment: u32, now_ns: u64) {
+        let mut c = ArmCommand::zeroed();
+        c.stamp = Stamp::captured_at(now_ns);
+        c.kind = ArmCommandKind::Run.code();
+        c.segment = segment;
+        self.arms.push(c);
+    }
+
+    /// Tells the graph the protocol entered `to` (the slip process probes on `Probe` and starts
+    /// eq. (9) from `grip_n` on `Transport`).
+    fn enter(&mut self, to: Phase, grip_n: f32, now_ns: u64) {
+        let mut e = PhaseEvent::zeroed();
+        e.stamp = Stamp::captured_at(now_ns);
+        e.from = self.phase.code();
+        e.to = to.code();
+        e.attempt = 1;
+        e.grip_n = grip_n;
+        self.phase = to;
+        self.lifting = to == Phase::Transport;
+        self.phases.push(e);
+    }
+}
+
+impl Process for Rig {
+    const KIND: &'static str = "paper001-rig";
+    type Params = RigParams;
+    const PORTS: Ports = Ports {
+        inputs: &[
+            InPort::optional(service::SLIP_STATE),
+            InPort::optional(service::ARM_STATE).quiet(),
+            InPort::optional(service::ACTUATOR_STATE).quiet(),
+        ],
+        outputs: &[service::PHASE, service::GRIP_COMMAND, service::ARM_COMMAND],
+    };
+
+    fn new(_params: &RigParams, _entry: &ProcessSpec) -> Result<Self, Invalid> {
+        Ok(Rig::default())
+    }
+
+    fn step(
+        &mut self,
+        _wake: Wake,
+        now_ns: u64,
+        inbox: &mut impl Inbox,
+        out: &mut impl Outbox,
+    ) -> Result<runtime::Flow, StepError> {
+        while inbox.next::<ArmState>(service::ARM_STATE)?.is_some() {}
+        while inbox.next::<ActuatorState>(service::ACTUATOR_STATE)?.is_some() {}
+        while let Some(state) = inbox.next::<SlipState>(service::SLIP_STATE)? {
+            if self.regulate
+                && self.lifting
+                && (state.setpoint_n - self.commanded_n).abs() > 1e-4
+            {
+                self.grip(
+                    GripMode::Force,
+                    CommandCause::TactileSlip,
+                    state.setpoint_n,
+                    now_ns,
+                );
+            }
+            self.states.push(state);
+        }
+        for e in self.phases.drain(..) {
+            out.send(service::PHASE, e)?;
+        }
+        if let Some(&last) = self.grips.last() {
+            self.standing = Some(last);
+            self.sent_ns = now_ns;
+        } else if let Some(standing) = self.standing
+            && now_ns.saturating_sub(self.sent_ns) >= self.refresh_ns
+        {
+            let mut again = standing;
+            again.stamp = Stamp::captured_at(now_ns);
+            again.cause = CommandCause::Phase.code();
+            self.grips.push(again);
+            self.sent_ns = now_ns;
+        }
+        for c in self.grips.drain(..) {
+            out.send(service::GRIP_COMMAND, c)?;
+        }
+        for c in self.arms.drain(..) {
+            out.send(service::ARM_COMMAND, c)?;
+        }
+        Ok(runtime::Flow::Continue)
+    }
+}
+
+/// One logged tactile sample: the slip process's state and the world's truth when it came.
 #[derive(Debug, Clone, Copy)]
 struct Tick {
     t_s: f64,
@@ -114,142 +265,158 @@ struct Tick {
     actual_n: f32,
 }
 
-/// The simulated cell with the regulator in the loop.
-struct Cell {
-    world: World,
-    regulator: Regulator,
-    buf: [f32; shm_types::MAX_TACTELS],
-    seq: u64,
-    regulate: bool,
-    commanded_n: f32,
+/// The graph's virtual cell with the [`Rig`] as its job, and the log of every slip state.
+struct Rigged {
+    cell: Cell,
     log: Vec<Tick>,
 }
 
-impl Cell {
-    fn new(
-        cfg: &WorldConfig,
-        spec: &ObjectSpec,
-        params: &SlipParams,
-        regulate: bool,
-    ) -> Result<Cell> {
-        Ok(Cell {
-            world: World::new(cfg, spec),
-            regulator: Regulator::new(params).map_err(|e| anyhow!("{e}"))?,
-            buf: [0.0; shm_types::MAX_TACTELS],
-            seq: 0,
+impl Rigged {
+    fn new(cfg: &CellConfig, regulate: bool) -> Result<Rigged> {
+        let rig = Rig {
             regulate,
-            commanded_n: 0.0,
+            refresh_ns: cfg.grasp.refresh_ms * 1_000_000,
+            ..Rig::default()
+        };
+        Ok(Rigged {
+            cell: Cell::with_job(cfg, rig)?,
             log: Vec::new(),
         })
     }
 
-    fn grip(&mut self, mode: GripMode, force_n: f32) {
-        self.commanded_n = force_n;
-        let c = grip_cmd(mode, force_n, self.world.now_ns());
-        self.world.apply_grip(&c);
+    fn order(&mut self, order: impl FnOnce(&mut Rig, u64)) -> Result<()> {
+        let now = self.cell.now_ns();
+        self.cell.with_job_mut(|rig: &mut Rig| order(rig, now))
     }
 
-    fn tick(&mut self) -> Tick {
-        self.world.advance(TACTILE_NS);
-        let now = self.world.now_ns();
-        let n = self.world.tactile(&mut self.buf);
-        let mut sample = TactileSample::zeroed();
-        self.seq += 1;
-        sample.stamp = Stamp::captured_at(now);
-        sample.stamp.seq = self.seq;
-        sample.n_tactels = n as u32;
-        sample.force_n[..n].copy_from_slice(&self.buf[..n]);
-        let state = self.regulator.step(&sample, now);
-        if self.regulate
-            && self.regulator.stage() == Stage::Lifting
-            && (state.setpoint_n - self.commanded_n).abs() > 1e-4
-        {
-            self.grip(GripMode::Force, state.setpoint_n);
-        }
-        let truth = self.world.truth();
-        let actual_n = 0.5 * (truth.force_n[0] + truth.force_n[1]);
-        let t = Tick {
-            t_s: now as f64 * 1e-9,
-            state,
-            truth,
-            actual_n,
-        };
-        self.log.push(t);
-        t
+    fn truth(&self) -> WorldTruth {
+        self.cell.world_state().truth()
     }
 
-    fn arm_done(&self) -> bool {
-        self.world.arm_state().mode == ArmMode::Done.code()
+    fn stage(&self) -> Stage {
+        self.cell
+            .process::<Slip>()
+            .map_or(Stage::Waiting, |s| s.regulator().stage())
     }
 
-    fn ticks_until(&mut self, max_s: f64, mut done: impl FnMut(&Cell, &Tick) -> bool) -> bool {
-        let end = self.world.now_ns() + (max_s * 1e9) as u64;
-        while self.world.now_ns() < end {
-            let t = self.tick();
-            if done(self, &t) {
-                return true;
+    /// One physics tick; every slip state the rig received is logged beside the truth.
+    fn tick(&mut self) -> Result<()> {
+        self.cell.tick()?;
+        let states = self
+            .cell
+            .with_job_mut(|rig: &mut Rig| std::mem::take(&mut rig.states))?;
+        if !states.is_empty() {
+            let truth = self.truth();
+            let actual_n = 0.5 * (truth.force_n[0] + truth.force_n[1]);
+            for state in states {
+                self.log.push(Tick {
+                    t_s: state.stamp.origin_ns as f64 * 1e-9,
+                    state,
+                    truth,
+                    actual_n,
+                });
             }
         }
-        false
+        Ok(())
+    }
+
+    /// Ticks for `s` seconds of virtual time.
+    fn run_for(&mut self, s: f64) -> Result<()> {
+        self.run_until(s, |_| false).map(|_| ())
+    }
+
+    /// Ticks until `done` or `max_s` seconds; whether `done` came.
+    fn run_until(&mut self, max_s: f64, mut done: impl FnMut(&Rigged) -> bool) -> Result<bool> {
+        let end = self.cell.now_ns() + (max_s * 1e9) as u64;
+        while self.cell.now_ns() < end {
+            self.tick()?;
+            if done(self) {
+                return Ok(true);
+            }
+        }
+        Ok(false)
+    }
+
+    fn arm_done(&self, segment: u32) -> bool {
+        let a = self.cell.world_state().arm_state();
+        a.mode == ArmMode::Done.code() && a.segment == segment
     }
 
     /// Approach, close with `f0_n` as force limit, probe from the first contact on both pads
     /// (the squeeze is the probing input, §IV-G), then hold `f0_n` until calibrated.
-    fn grasp(&mut self, f0_n: f32) -> Result<(), &'static str> {
-        let now = self.world.now_ns();
-        self.world.apply_arm(&arm_run(0, now));
-        if !self.ticks_until(10.0, |c, _| c.arm_done()) {
-            return Err("approach did not finish");
+    fn grasp(&mut self, f0_n: f32) -> Result<Result<(), &'static str>> {
+        self.order(|rig, now| {
+            rig.enter(Phase::Approach, 0.0, now);
+            rig.run(0, now);
+        })?;
+        if !self.run_until(10.0, |r| r.arm_done(0))? {
+            return Ok(Err("approach did not finish"));
         }
-        self.grip(GripMode::Close, f0_n);
+        self.order(|rig, now| rig.grip(GripMode::Close, CommandCause::Phase, f0_n, now))?;
         let both = WorldTruth::CONTACT_LEFT | WorldTruth::CONTACT_RIGHT;
-        if !self.ticks_until(5.0, |_, t| t.truth.flags & both == both) {
-            return Err("no contact");
+        if !self.run_until(5.0, |r| r.truth().flags & both == both)? {
+            return Ok(Err("no contact"));
         }
-        self.regulator.start_probe(self.world.now_ns());
+        self.order(|rig, now| rig.enter(Phase::Probe, f0_n, now))?;
         // The close is current limited to f0, so the squeeze reaches it during the probe; then
         // the hand regulates the force.
-        if !self.ticks_until(6.0, |c, _| c.regulator.stage() == Stage::Calibrated) {
-            return Err("probing did not finish");
+        if !self.run_until(6.0, |r| r.stage() == Stage::Calibrated)? {
+            return Ok(Err("probing did not finish"));
         }
-        self.grip(GripMode::Force, f0_n);
+        self.order(|rig, now| rig.grip(GripMode::Force, CommandCause::Phase, f0_n, now))?;
         // Settle at the force before lifting.
-        self.ticks_until(0.3, |_, _| false);
-        Ok(())
+        self.run_for(0.3)?;
+        Ok(Ok(()))
     }
 
-    /// Lift by the configured waypoint; the lift of eq. (9) begins with F_des = `f0_n`.
-    fn lift(&mut self, f0_n: f32) -> bool {
-        let now = self.world.now_ns();
-        self.world.apply_arm(&arm_run(1, now));
-        self.regulator.start_lift(f0_n);
-        self.ticks_until(6.0, |c, _| c.arm_done())
+    /// Lift by the rig's one waypoint; the lift of eq. (9) begins with F_des = `f0_n`.
+    fn lift(&mut self, f0_n: f32) -> Result<bool> {
+        self.order(|rig, now| {
+            rig.enter(Phase::Transport, f0_n, now);
+            rig.run(1, now);
+        })?;
+        self.run_until(6.0, |r| r.arm_done(1))
     }
 
     fn dropped(&self) -> bool {
-        self.world.truth().flags & WorldTruth::DROPPED != 0
+        self.truth().flags & WorldTruth::DROPPED != 0
     }
 
     fn crushed(&self) -> bool {
-        self.world.truth().flags & (WorldTruth::CRUSHED | WorldTruth::DAMAGED) != 0
+        self.truth().flags & (WorldTruth::CRUSHED | WorldTruth::DAMAGED) != 0
     }
 }
 
-fn lift_config(seed: u64, tactels: usize, wet: bool) -> WorldConfig {
-    let mut cfg = WorldConfig {
-        seed,
-        tactels,
-        wet,
-        ..WorldConfig::default()
-    };
+/// The graph's virtual cell as paper 001's lift rig: every params struct is the graph's, with
+/// what the experiment sets — the hand's tactel count (world, sampler and regulator), wet or dry
+/// pads, one 5 cm lift as the arm's only waypoint, the regulator's settings of the experiment,
+/// and its crush guard on the actuator too (the hand's last layer clamps where the regulator
+/// does).
+fn rig_config(
+    graph: &Graph,
+    spec: &ObjectSpec,
+    seed: u64,
+    tactels: usize,
+    wet: bool,
+    slip: &SlipParams,
+) -> Result<CellConfig> {
+    let mut cfg = CellConfig::from_graph(graph, spec, Sensing::Tactile, seed)?;
+    cfg.world.tactels = tactels;
+    cfg.world.wet = wet;
     // §VII: "lift the cup vertically by 5 cm".
-    cfg.arm.waypoints = vec![Waypoint {
+    cfg.world.arm.waypoints = vec![Waypoint {
         name: "lift".into(),
         offset_mm: [0.0, 0.0, 50.0],
         speed_mm_s: 50.0,
         accel_mm_s2: 500.0,
     }];
-    cfg
+    cfg.tactile.n_tactels = tactels;
+    cfg.slip = SlipParams {
+        n_tactels: tactels,
+        ..slip.clone()
+    };
+    cfg.actuator.safety.crush_guard_n = slip.crush_guard_n;
+    Ok(cfg)
 }
 
 fn object(library: &[ObjectSpec], name: &str) -> Result<ObjectSpec> {
@@ -258,14 +425,16 @@ fn object(library: &[ObjectSpec], name: &str) -> Result<ObjectSpec> {
         .map_err(|e| anyhow!(e))
 }
 
-fn slip_params(n: usize, covariance: Covariance, crush_guard_n: f32) -> SlipParams {
-    SlipParams {
-        n_tactels: n,
+/// The graph's regulator with the experiment's covariance form and crush guard, probing for
+/// 1 s (§VI: the probe of the static hold).
+fn slip_params(graph: &Graph, covariance: Covariance, crush_guard_n: f32) -> Result<SlipParams> {
+    let cfg = CellConfig::from_graph(graph, &world::objects::builtin()[0], Sensing::Tactile, 0)?;
+    Ok(SlipParams {
         covariance,
         crush_guard_n,
         probe_ms: 1000,
-        ..SlipParams::default()
-    }
+        ..cfg.slip
+    })
 }
 
 fn pct(k: usize, n: usize) -> String {
@@ -288,13 +457,37 @@ struct Detection {
     trace: Vec<Tick>,
     /// Largest ‖F‖∞ during any hold.
     hold_max: f32,
+    /// The largest ‖F‖∞ of each repetition's hold.
+    hold_maxima: Vec<f32>,
     /// The smallest, over the repetitions, of the largest ‖F‖∞ while slipping.
     slip_peak_min: f32,
+}
+
+/// One lift's world: its seed, the hand's tactels, wet or dry pads.
+#[derive(Debug, Clone, Copy)]
+struct Lift {
+    seed: u64,
+    tactels: usize,
+    wet: bool,
+    /// The regulator's blanking after an increase, ms, instead of the graph's.
+    blank_ms: Option<u64>,
+}
+
+impl Lift {
+    fn dry(seed: u64, tactels: usize) -> Lift {
+        Lift {
+            seed,
+            tactels,
+            wet: false,
+            blank_ms: None,
+        }
+    }
 }
 
 /// Experiment 1: probe, hold 3 s in the air, pull until ejection; β recorded throughout. The
 /// repetitions use seeds `first_seed + k`.
 fn detection(
+    graph: &Graph,
     first_seed: u64,
     ball: &ObjectSpec,
     tactels: usize,
@@ -305,30 +498,33 @@ fn detection(
     let (mut tp, mut fp, mut done) = (0, 0, 0);
     let mut trace = Vec::new();
     let (mut hold_max, mut slip_peak_min) = (0.0f32, f32::INFINITY);
+    let mut hold_maxima = Vec::with_capacity(reps);
+    // 1a: a static 2 N at each contact, not regulated.
+    let params = SlipParams {
+        threshold_h,
+        ..slip_params(graph, covariance, 15.0)?
+    };
     for k in 0..reps {
-        let cfg = lift_config(first_seed + k as u64, tactels, false);
-        // 1a: a static 2 N at each contact, not regulated.
-        let params = SlipParams {
-            threshold_h,
-            ..slip_params(tactels, covariance, 15.0)
-        };
-        let mut cell = Cell::new(&cfg, ball, &params, false)?;
-        if cell.grasp(2.0).is_err() || !cell.lift(2.0) || cell.dropped() {
+        let cfg = rig_config(graph, ball, first_seed + k as u64, tactels, false, &params)?;
+        let mut cell = Rigged::new(&cfg, false)?;
+        if cell.grasp(2.0)?.is_err() || !cell.lift(2.0)? || cell.dropped() {
             continue;
         }
         let hold_from = cell.log.len();
-        cell.ticks_until(3.0, |_, _| false);
+        cell.run_for(3.0)?;
         let hold = &cell.log[hold_from..];
         let false_positive = hold.iter().any(|t| t.state.beta > 0.0);
-        hold_max = hold.iter().map(|t| t.state.f_inf).fold(hold_max, f32::max);
+        let this_max = hold.iter().map(|t| t.state.f_inf).fold(0.0, f32::max);
+        hold_max = hold_max.max(this_max);
+        hold_maxima.push(this_max);
         // Pull downward, growing 1 N/s, until the ball is ejected.
         let pull_from = cell.log.len();
         let mut pull = 0.0;
         let mut ejected = false;
         for _ in 0..1500 {
             pull += 0.01;
-            cell.world.pull(pull);
-            cell.tick();
+            cell.cell.world_state_mut().pull(pull);
+            cell.run_for(TACTILE_S)?;
             if cell.dropped() {
                 ejected = true;
                 break;
@@ -355,6 +551,7 @@ fn detection(
         done,
         trace,
         hold_max,
+        hold_maxima,
         slip_peak_min,
     })
 }
@@ -367,9 +564,15 @@ const TUNING_SEED: u64 = 1000;
 /// §V-A of paper 001 for a hand: "H and m were tuned off-line using this data in order to
 /// ensure that all ten slips would be detected without any false positives during the static
 /// hold phase". m stays 5 (Table II); H is set a quarter above the largest ‖F‖∞ of the ten
-/// training holds. Returns (H, largest hold ‖F‖∞, smallest slip peak) of the training data.
-fn tune_h(ball: &ObjectSpec, tactels: usize, covariance: Covariance) -> Result<(f64, f32, f32)> {
+/// training holds. Returns H and the training data it came from.
+fn tune_h(
+    graph: &Graph,
+    ball: &ObjectSpec,
+    tactels: usize,
+    covariance: Covariance,
+) -> Result<(f64, Detection)> {
     let d = detection(
+        graph,
         TUNING_SEED,
         ball,
         tactels,
@@ -378,34 +581,34 @@ fn tune_h(ball: &ObjectSpec, tactels: usize, covariance: Covariance) -> Result<(
         f64::MAX,
     )?;
     let h = f64::from(d.hold_max) * 1.25;
-    Ok((h, d.hold_max, d.slip_peak_min))
+    Ok((h, d))
 }
 
 /// A lift with the regulator on (or a constant force): (lifted and held, crushed, peak
 /// setpoint increase relative to F_des, trace).
 fn lift_trial(
-    cfg: &WorldConfig,
+    graph: &Graph,
+    lift: Lift,
     spec: &ObjectSpec,
     f0_n: f32,
     regulate: bool,
     guard_n: f32,
     hold_s: f64,
 ) -> Result<(bool, bool, f64, Vec<Tick>)> {
-    let mut cell = Cell::new(
-        cfg,
-        spec,
-        &SlipParams {
-            desired_n: f0_n,
-            ..slip_params(cfg.tactels, Covariance::Tactel, guard_n)
-        },
-        regulate,
-    )?;
-    if cell.grasp(f0_n).is_err() {
+    let graphs = slip_params(graph, Covariance::Tactel, guard_n)?;
+    let params = SlipParams {
+        desired_n: f0_n,
+        blank_after_increase_ms: lift.blank_ms.unwrap_or(graphs.blank_after_increase_ms),
+        ..graphs
+    };
+    let cfg = rig_config(graph, spec, lift.seed, lift.tactels, lift.wet, &params)?;
+    let mut cell = Rigged::new(&cfg, regulate)?;
+    if cell.grasp(f0_n)?.is_err() {
         return Ok((false, cell.crushed(), 0.0, cell.log));
     }
-    cell.lift(f0_n);
-    cell.ticks_until(hold_s, |_, _| false);
-    let held = !cell.dropped() && cell.world.truth().flags & WorldTruth::HELD != 0;
+    cell.lift(f0_n)?;
+    cell.run_for(hold_s)?;
+    let held = !cell.dropped() && cell.truth().flags & WorldTruth::HELD != 0;
     let peak = cell
         .log
         .iter()
@@ -462,17 +665,26 @@ pub fn run(opts: &Paper001Options) -> Result<Report> {
             // Hand 1 uses Table II's H; hand 2's H comes from the same tuning procedure (§V-A)
             // on training repetitions of its own, and is reported first.
             let threshold_h = if tactels == 2 {
-                SlipParams::default().threshold_h
+                slip_params(&opts.graph, covariance, 15.0)?.threshold_h
             } else {
-                let (h, hold_max, slip_min) = tune_h(&ball, tactels, covariance)?;
-                let table_h = SlipParams::default().threshold_h;
+                let (h, training) = tune_h(&opts.graph, &ball, tactels, covariance)?;
+                let maxima = &training.hold_maxima;
+                let lowest = maxima.iter().copied().fold(f32::INFINITY, f32::min);
+                let table_h = slip_params(&opts.graph, covariance, 15.0)?.threshold_h;
                 rows.push(row(
                     exp,
                     &format!("H from the §V-A tuning procedure (Γ {form})"),
                     "0.05 (Table II, tuned on hand 1)",
                     format!("{h:.2}"),
                     TUNING_REPS,
-                    &format!("Ten training repetitions (seeds {TUNING_SEED}–{}) not used below: the largest ‖F‖∞ of their holds was {hold_max:.2}, the smallest slip peak {slip_min:.1}; H is set 25 % above the hold maximum. With H = {table_h} every hold of hand 2 is a false positive: 16 tactels at σ 0.01 N each, normalised by probing derivatives of only 0.04–0.15 N per tactel (the squeeze is shared by 8 tactels per pad), give d_i of ≈ 0.2 and 15 off-diagonal terms per row sum.", TUNING_SEED + TUNING_REPS as u64 - 1),
+                    &format!(
+                        "Ten training repetitions (seeds {TUNING_SEED}–{}) not used below: the largest ‖F‖∞ of their {} holds lay between {lowest:.2} and {:.2}, the smallest slip peak was {:.1}; H is set 25 % above the hold maximum. With Table II's H = {table_h}, {} of these holds would be false positives: Γ sums products of 16 tactels' noise (eqs. 3–5), so hand 2's ‖F‖∞ at rest is larger than hand 1's.",
+                        TUNING_SEED + TUNING_REPS as u64 - 1,
+                        maxima.len(),
+                        training.hold_max,
+                        training.slip_peak_min,
+                        maxima.iter().filter(|&&m| f64::from(m) > table_h).count(),
+                    ),
                 ));
                 h
             };
@@ -482,7 +694,7 @@ pub fn run(opts: &Paper001Options) -> Result<Report> {
                 done,
                 trace,
                 ..
-            } = detection(opts.seed, &ball, tactels, n, covariance, threshold_h)?;
+            } = detection(&opts.graph, opts.seed, &ball, tactels, n, covariance, threshold_h)?;
             rows.push(row(
                 exp,
                 &format!("true positive: slip detected while the ball is pulled out (Γ {form})"),
@@ -494,7 +706,7 @@ pub fn run(opts: &Paper001Options) -> Result<Report> {
             let tn_note = if tactels == 2 {
                 "A repetition with any β > 0 in the hold counts as a false positive."
             } else {
-                "A repetition with any β > 0 in the hold counts as a false positive; H tuned as above. The relative d_max floor (0.5 of the largest) does not change this figure: the 16 d_max of a pad lie within a factor of 2–3 of each other in this world, and even a common normaliser (floor 1.0) leaves hold maxima of 0.4–2.8 against H = 0.05."
+                "A repetition with any β > 0 in the hold counts as a false positive; H tuned as above."
             };
             rows.push(row(
                 exp,
@@ -530,8 +742,8 @@ pub fn run(opts: &Paper001Options) -> Result<Report> {
     let n = reps(opts, 10);
     let (mut ok, mut crushed, mut slipped) = (0, 0, 0);
     for k in 0..n {
-        let cfg = lift_config(opts.seed + 100 + k as u64, 2, false);
-        let (held, c, inc, log) = lift_trial(&cfg, &cup, 0.8, true, 6.0, 2.0)?;
+        let lift = Lift::dry(opts.seed + 100 + k as u64, 2);
+        let (held, c, inc, log) = lift_trial(&opts.graph, lift, &cup, 0.8, true, 6.0, 2.0)?;
         ok += usize::from(held && !c);
         crushed += usize::from(c);
         slipped += usize::from(inc > 0.0);
@@ -564,13 +776,16 @@ pub fn run(opts: &Paper001Options) -> Result<Report> {
     let n = reps(opts, 10);
     let (mut constant_ok, mut regulated_ok) = (0, 0);
     for k in 0..n {
-        let cfg = lift_config(opts.seed + 200 + k as u64, 2, true);
+        let lift = Lift {
+            wet: true,
+            ..Lift::dry(opts.seed + 200 + k as u64, 2)
+        };
         constant_ok += usize::from(matches!(
-            lift_trial(&cfg, &cup, 3.3, false, 6.0, 2.0)?,
+            lift_trial(&opts.graph, lift, &cup, 3.3, false, 6.0, 2.0)?,
             (true, false, _, _)
         ));
         regulated_ok += usize::from(matches!(
-            lift_trial(&cfg, &cup, 3.3, true, 6.0, 2.0)?,
+            lift_trial(&opts.graph, lift, &cup, 3.3, true, 6.0, 2.0)?,
             (true, false, _, _)
         ));
     }
@@ -591,19 +806,52 @@ pub fn run(opts: &Paper001Options) -> Result<Report> {
         let mut increases = Vec::new();
         let (mut low_ok, mut high_ok, mut high_over) = (0, 0, 0);
         for k in 0..n {
-            let cfg = lift_config(opts.seed + offset + k as u64, 2, false);
-            let (held, _, inc, _) = lift_trial(&cfg, spec, 1.0, true, 8.0, 1.0)?;
+            let lift = Lift::dry(opts.seed + offset + k as u64, 2);
+            let (held, _, inc, _) = lift_trial(&opts.graph, lift, spec, 1.0, true, 8.0, 1.0)?;
             low_ok += usize::from(held);
             increases.push(100.0 * inc);
-            let (held, _, inc, _) = lift_trial(&cfg, spec, 3.0, true, 8.0, 1.0)?;
+            let (held, _, inc, _) = lift_trial(&opts.graph, lift, spec, 3.0, true, 8.0, 1.0)?;
             high_ok += usize::from(held);
             high_over += usize::from(inc > 0.10);
         }
         let (m, sd) = mean_sd(&increases);
+        // The blanking after each increase (not in the paper), 0 ms being the paper's
+        // detector, against the graph's: the same 1 N lifts, and for the ball 2b's regulated
+        // wet cup.
+        let mut ablation = Vec::new();
+        for blank_ms in [0u64, 30, 80, 120] {
+            let (mut held_n, mut inc) = (0, Vec::new());
+            let mut cup_held = 0;
+            for k in 0..n {
+                let lift = Lift {
+                    blank_ms: Some(blank_ms),
+                    ..Lift::dry(opts.seed + offset + k as u64, 2)
+                };
+                let (held, _, i, _) = lift_trial(&opts.graph, lift, spec, 1.0, true, 8.0, 1.0)?;
+                held_n += usize::from(held);
+                inc.push(100.0 * i);
+                if label == "ball" {
+                    let wet = Lift {
+                        seed: opts.seed + 200 + k as u64,
+                        wet: true,
+                        ..lift
+                    };
+                    cup_held += usize::from(matches!(
+                        lift_trial(&opts.graph, wet, &cup, 3.3, true, 6.0, 2.0)?,
+                        (true, false, _, _)
+                    ));
+                }
+            }
+            let (im, isd) = mean_sd(&inc);
+            ablation.push(if label == "ball" {
+                format!("{blank_ms} ms: +{im:.0} % (sd {isd:.0}), held {held_n}/{n}, 2b's regulated wet cup held {cup_held}/{n}")
+            } else {
+                format!("{blank_ms} ms: +{im:.0} % (sd {isd:.0}), held {held_n}/{n}")
+            });
+        }
         let need = |mu: f64| spec.mass_kg * 9.81 / (2.0 * mu);
         let inc_note = format!(
-            "{}The world's {label} ({} g, μ {:.2}) needs {:.2} N per finger to be held and {:.2} N to stop a slide once it started (kinetic μ = {} μ), i.e. +{:.0} % and +{:.0} % over 1 N, so the paper's +40 % cannot hold it here; the regulator ends higher still, since the slide must also be decelerated and F_G rises in steps of α β. Before blanking (0 ms) this was {}: the hand's own ramp to each raised F_G, common to both pads, read as slip and Σβ wound up to the crush guard; blanking 30 / 80 / 120 ms gave {}.",
-            "",
+            "The world's {label} ({} g, μ {:.2}) needs {:.2} N per finger to be held and {:.2} N to stop a slide once it started (kinetic μ = {} μ), i.e. +{:.0} % and +{:.0} % over 1 N{}; the regulator ends higher still, since the slide must also be decelerated and F_G rises in steps of α β. The blanking after each increase of F_G (the graph's {} ms; 0 ms is the paper's detector, which reads the hand's own ramp to a raised F_G, common to both pads, as slip) against others on the same lifts: {}.",
             (spec.mass_kg * 1000.0).round(),
             spec.friction.dry,
             need(spec.friction.dry),
@@ -611,16 +859,13 @@ pub fn run(opts: &Paper001Options) -> Result<Report> {
             world::KINETIC_RATIO,
             100.0 * (need(spec.friction.dry) - 1.0),
             100.0 * (need(spec.friction.dry * world::KINETIC_RATIO) - 1.0),
-            if label == "ball" {
-                "+700 % (sd 0)"
+            if need(spec.friction.dry * world::KINETIC_RATIO) > 1.4 {
+                ", so the paper's +40 % cannot stop a slide of it here"
             } else {
-                "+679 % (sd 65)"
+                ""
             },
-            if label == "ball" {
-                "+196 %, +175 %, +165 %, with 2b's regulated wet cup held 10/10, 6/10, 3/10 (10/10 at 0 ms)"
-            } else {
-                "+120 %, +121 %, +130 %, the object held 10/10, 8/10, 7/10"
-            },
+            slip_params(&opts.graph, Covariance::Tactel, 8.0)?.blank_after_increase_ms,
+            ablation.join("; "),
         );
         let (paper_inc, paper_over, paper_low) = if label == "ball" {
             ("40.15 % (sd 0.35)", "10 % (1/10, +12 %)", "10/10")
@@ -656,10 +901,12 @@ pub fn run(opts: &Paper001Options) -> Result<Report> {
     }
 
     // 2d: granola square held 20 s, regulator (from 1 N) against maximum force.
-    let cfg = lift_config(opts.seed + 500, 2, false);
-    let (held_r, crushed_r, _, _) = lift_trial(&cfg, &granola, 1.0, true, 4.0, 20.0)?;
+    let lift = Lift::dry(opts.seed + 500, 2);
+    let (held_r, crushed_r, _, _) =
+        lift_trial(&opts.graph, lift, &granola, 1.0, true, 4.0, 20.0)?;
     let (held_m, crushed_m, _, _) = lift_trial(
-        &cfg,
+        &opts.graph,
+        lift,
         &granola,
         world::baseline::MAX_FORCE_N as f32,
         false,
@@ -682,18 +929,28 @@ pub fn run(opts: &Paper001Options) -> Result<Report> {
     rows.push(row("2d", "granola square, maximum force, 20 s hold", "re-oriented and broke", word(held_m, crushed_m).into(), 1,
         "The world models breakage at the break force (5 N) rather than the re-orientation that led to it."));
 
-    let p = SlipParams::default();
+    let p = slip_params(&opts.graph, Covariance::Tactel, 15.0)?;
+    let cell = CellConfig::from_graph(&opts.graph, &ball, Sensing::Tactile, opts.seed)?;
     let settings = format!(
-        "H = {} (hand 1; hand 2 tuned, see 1b), m = {}, α = {} N (Table II), probing {} ms from the first contact on both pads (the squeeze is the probing input), blanking after each increase of F_G {} ms, d_max floor {} N and {} of the largest d_max, tactels at 100 Hz, world seeds from {}, world tactel noise σ = {} N.",
+        "graph `{}` ({}), its world, tactile sampler, slip regulator, actuator and arm on the virtual clock with the paper's lift rig in the grasp machine's place; H = {} (hand 1; hand 2 tuned, see 1b), m = {}, α = {} N (Table II), probing {} ms from the first contact on both pads (the squeeze is the probing input), blanking after each increase of F_G {} ms, d_max floor {} N and {} of the largest d_max, tactels at {:.0} Hz, world seeds from {}, world tactel noise σ = {} N, the actuator's crush guard set to the regulator's.",
+        opts.graph.name,
+        match &cell.delays {
+            Some(_) => format!(
+                "hop delays from {}",
+                crate::delays::DelayModel::path_for(&opts.graph).display()
+            ),
+            None => "no delay model beside it".into(),
+        },
         p.threshold_h,
         p.buffer_m,
         p.alpha_n,
-        1000,
+        p.probe_ms,
         p.blank_after_increase_ms,
         p.d_max_floor_n,
         p.d_max_relative_floor,
+        1e9 / cell.periods.tactile_ns as f64,
         opts.seed,
-        WorldConfig::default().noise.tactel_n
+        cell.world.noise.tactel_n
     );
     Ok(Report {
         rows,
@@ -709,11 +966,11 @@ impl Report {
         let _ = writeln!(s, "# Paper 001 on the simulated cell\n");
         let _ = writeln!(
             s,
-            "Stachowsky et al., *A slip detection and correction strategy for precision robot grasping*, §VI–VII, reproduced lock-step on deftgrip's simulated cell with `slip::Regulator`.\n"
+            "Stachowsky et al., *A slip detection and correction strategy for precision robot grasping*, §VI–VII, reproduced on the virtual-clock executor of a graph's cell: its slip process (`slip::Regulator`) and the rest of the graph, with the paper's lift rig in the grasp machine's place.\n"
         );
         let _ = writeln!(
             s,
-            "Regenerate with `deftgrip trials --paper 001` (the same code: `cargo run --release -p deftgrip-slip --example paper001`).\n"
+            "Regenerate with `deftgrip trials --paper 001 [--graph FILE]` (default graph `launch/graphs/sim-cell.toml`).\n"
         );
         let _ = writeln!(s, "Settings: {}\n", self.settings);
         let _ = writeln!(
@@ -847,9 +1104,36 @@ fn plot_png(plot: &Plot, path: &Path) -> Result<()> {
 
 #[cfg(test)]
 mod tests {
+    use super::{Lift, lift_trial};
     use crate::lockstep::{Cell, CellConfig, PickOutcome};
     use grasp::Sensing;
     use slip::SlipParams;
+
+    /// Experiment 2a's lift (cup + 0.1 kg from 0.8 N per finger, which the empty cup needs but
+    /// the full one does not) on the graph's cell: the rig's orders reach the graph's actuator
+    /// and arm, the graph's sampler and slip process regulate, and the cup is held, not
+    /// crushed, with F_G raised above 0.8 N by a slip; a constant 0.8 N drops it. Twice the
+    /// same lift gives the same log.
+    #[test]
+    fn the_lift_rig_runs_paper_001_on_the_graphs_processes() {
+        let graph = crate::lockstep::tests::sim_cell();
+        let lib = world::objects::builtin();
+        let cup = world::objects::find(&lib, "styrofoam_cup").unwrap().1.clone();
+        let lift = Lift::dry(101, 2);
+        let (held, crushed, increase, log) =
+            lift_trial(&graph, lift, &cup, 0.8, true, 6.0, 2.0).unwrap();
+        assert!(held && !crushed, "held {held}, crushed {crushed}");
+        assert!(increase > 0.0, "F_G never rose above F_des");
+        // One slip state per tactile sample: 100 Hz from the first sample on.
+        let span_s = log.last().unwrap().t_s - log[0].t_s;
+        let rate = (log.len() - 1) as f64 / span_s;
+        assert!((95.0..=105.0).contains(&rate), "{rate:.1} states/s");
+        let (held_constant, ..) = lift_trial(&graph, lift, &cup, 0.8, false, 6.0, 2.0).unwrap();
+        assert!(!held_constant, "a constant 0.8 N held the full cup");
+        let (_, _, _, again) = lift_trial(&graph, lift, &cup, 0.8, true, 6.0, 2.0).unwrap();
+        let setpoints = |l: &[super::Tick]| l.iter().map(|t| t.state.setpoint_n).collect::<Vec<_>>();
+        assert_eq!(setpoints(&log), setpoints(&again));
+    }
 
     fn tofu_pick(seed: u64, slip: impl Fn(SlipParams) -> SlipParams) -> PickOutcome {
         let lib = world::objects::builtin();
