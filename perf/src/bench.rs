@@ -22,6 +22,7 @@ use crate::link::{
 use crate::machine::{Machine, iso_date, iso_time, load_average};
 use crate::memory::{Resident, remove_leftovers, shared_memory};
 use crate::protocol::Command;
+use crate::raw::RawLink;
 use crate::report::{
     FrameBench, FrameSize, MemoryBench, MessageBench, Report, ResidentAt, Series, Target,
 };
@@ -100,6 +101,8 @@ pub struct Options {
     pub cell_only: bool,
     /// Only section 4 (the slip response); implies `cell_only`.
     pub slip_only: bool,
+    /// Only the two-process benchmarks and memory (sections 1, 2 and 5).
+    pub hops_only: bool,
     /// Only this slip configuration (`without` or `with` vision); `None` runs both.
     pub slip_config: Option<SlipConfig>,
 }
@@ -167,6 +170,8 @@ struct Pair {
     stamper: SocketStamper,
     peer_grant: String,
     frame_index: u64,
+    raw: RawLink,
+    raw_seq: u32,
     // Last, so the ports close before the node.
     node: Node,
 }
@@ -240,11 +245,15 @@ impl Pair {
         let listener = UnixListener::bind(&socket_path)
             .with_context(|| format!("binding {}", socket_path.display()))?;
         listener.set_nonblocking(true)?;
+        let raw_path = crate::raw::path_for(prefix);
+        let raw = RawLink::create(&raw_path)?;
         let mut cmd = Process::new(peer);
         cmd.arg("--prefix")
             .arg(prefix)
             .arg("--socket")
-            .arg(&socket_path);
+            .arg(&socket_path)
+            .arg("--raw")
+            .arg(&raw_path);
         cmd.arg("--max-frame-bytes")
             .arg(FRAME_MAX_BYTES.to_string());
         if let Some(cpu) = peer_cpu {
@@ -301,6 +310,8 @@ impl Pair {
             stamper: SocketStamper::new(MAIN_ID),
             peer_grant: String::new(),
             frame_index: 0,
+            raw,
+            raw_seq: 0,
             node,
         };
         let ready = pair.control.line()?;
@@ -359,6 +370,34 @@ impl Pair {
         }
         self.control.end(command)?;
         Ok(self.pong.counts().rejected_total() - rejected)
+    }
+
+    /// Ping-pong on the raw shared page: futex wake-ups, or both sides spinning.
+    fn msg_raw(
+        &mut self,
+        n: u64,
+        spin: bool,
+        one_way: &mut Latency,
+        half: &mut Latency,
+    ) -> Result<u64> {
+        let command = if spin {
+            Command::RawPoll { n }
+        } else {
+            Command::RawWake { n }
+        };
+        self.control.begin(command)?;
+        for _ in 0..n {
+            let last = self.raw_seq;
+            self.raw_seq = self.raw_seq.wrapping_add(1);
+            let sent_ns = monotonic_ns();
+            self.raw.ping().send(self.raw_seq, sent_ns, !spin);
+            let (_, received_ns) = self.raw.pong().receive(last, spin);
+            let back_ns = monotonic_ns();
+            one_way.record(received_ns.saturating_sub(sent_ns));
+            half.record((back_ns - sent_ns) / 2);
+        }
+        self.control.end(command)?;
+        Ok(0)
     }
 
     /// Ping-pong over the Unix socket, blocking reads on both sides.
@@ -496,24 +535,41 @@ impl MessageSeries {
     }
 }
 
+/// The variants of section 1, in the report's order: iceoryx2 polling and wake-up, the Unix
+/// socket, then the machine's limits for polling and wake-up.
+const MESSAGE_VARIANTS: usize = 5;
+/// Indexes into [`MessageBench::variants`].
+const POLL: usize = 0;
+const WAKE: usize = 1;
+const UDS: usize = 2;
+const RAW_POLL: usize = 3;
+const RAW_WAKE: usize = 4;
+
 fn run_messages(pair: &mut Pair, counts: Counts) -> Result<MessageBench> {
-    let mut series: Vec<MessageSeries> = (0..3).map(|_| MessageSeries::new()).collect();
-    let totals = [counts.poll, counts.wake, counts.uds];
+    let mut series: Vec<MessageSeries> = (0..MESSAGE_VARIANTS)
+        .map(|_| MessageSeries::new())
+        .collect();
+    // The limits get as many messages as the iceoryx2 variant they bound.
+    let totals = [counts.poll, counts.wake, counts.uds, counts.poll, counts.wake];
     // Warm-up, unrecorded.
     let (mut w1, mut w2) = (Latency::new(), Latency::new());
     pair.msg_poll(counts.warmup_messages, &mut w1, &mut w2)?;
     pair.msg_wake(counts.warmup_messages, &mut w1, &mut w2)?;
     pair.msg_uds(counts.warmup_messages, &mut w1, &mut w2)?;
+    pair.msg_raw(counts.warmup_messages, true, &mut w1, &mut w2)?;
+    pair.msg_raw(counts.warmup_messages, false, &mut w1, &mut w2)?;
     let rounds = u64::from(counts.rounds.max(1));
     for round in 0..rounds {
-        for k in 0..3 {
-            let v = ((round + k) % 3) as usize;
+        for k in 0..MESSAGE_VARIANTS as u64 {
+            let v = ((round + k) % MESSAGE_VARIANTS as u64) as usize;
             let n = totals[v] / rounds + u64::from(round < totals[v] % rounds);
             let s = &mut series[v];
             s.errors += match v {
-                0 => pair.msg_poll(n, &mut s.one_way, &mut s.half)?,
-                1 => pair.msg_wake(n, &mut s.one_way, &mut s.half)?,
-                _ => pair.msg_uds(n, &mut s.one_way, &mut s.half)?,
+                POLL => pair.msg_poll(n, &mut s.one_way, &mut s.half)?,
+                WAKE => pair.msg_wake(n, &mut s.one_way, &mut s.half)?,
+                UDS => pair.msg_uds(n, &mut s.one_way, &mut s.half)?,
+                RAW_POLL => pair.msg_raw(n, true, &mut s.one_way, &mut s.half)?,
+                _ => pair.msg_raw(n, false, &mut s.one_way, &mut s.half)?,
             };
         }
     }
@@ -521,14 +577,20 @@ fn run_messages(pair: &mut Pair, counts: Counts) -> Result<MessageBench> {
         "iceoryx2 busy-polling",
         "iceoryx2 wake-up (WaitSet)",
         "Unix socket (baseline)",
+        "raw polling (the machine's limit)",
+        "raw futex wake-up (the machine's limit)",
     ];
     let methods = [
         "runtime::Output::send (stamp, CRC seal, loan, send, notify) → runtime::Input::receive (CRC, NaN, sequence checks) spun in a loop",
         "the same ports; the receiver sleeps in an iceoryx2 WaitSet on the input's listener and wakes on the notification",
         "SOCK_STREAM Unix socket, same stamping, CRC seal and input checks, blocking read(2) on both sides",
+        "a sequence word and a stamp on one cache line of a page both processes map (/dev/shm), the receiver spinning on the word; no service, no checks",
+        "the same page; the sender stores the word and FUTEX_WAKEs it, the receiver sleeps in FUTEX_WAIT on it: one syscall each side and the scheduler's wake-up between",
     ];
     Ok(MessageBench {
-        payload: format!("shm_types::TactileSample, {SAMPLE_BYTES} bytes (16 tactels)"),
+        payload: format!(
+            "shm_types::TactileSample, {SAMPLE_BYTES} bytes (16 tactels); the limits carry a sequence and a stamp"
+        ),
         rounds: counts.rounds,
         variants: series
             .iter()
@@ -681,9 +743,9 @@ fn targets(
 ) -> Vec<Target> {
     let mut out = Vec::new();
     if let Some(msg) = messages {
-        let wake = &msg.variants[1].one_way;
-        let uds = &msg.variants[2].one_way;
-        let poll = &msg.variants[0].one_way;
+        let wake = &msg.variants[WAKE].one_way;
+        let uds = &msg.variants[UDS].one_way;
+        let poll = &msg.variants[POLL].one_way;
         let goal_ns = 20_000u64;
         let met = wake.p99_ns <= goal_ns;
         let limit = (!met).then(|| {
@@ -720,12 +782,57 @@ fn targets(
             },
             limit,
         });
+        limit_targets(&mut out, msg);
     }
     if let Some(frames) = frames {
         frame_targets(&mut out, frames);
     }
     out.extend(cell_targets(vision, slip));
     out
+}
+
+/// iceoryx2 against the machine's own limit, measured in the same rounds: the wake-up against
+/// a futex ping-pong (goal ≤ 1.3×), busy-polling against a polled cache line (goal ≤ 2×), each
+/// at p50 and p99. A report from before the limits were measured has no such rows.
+fn limit_targets(out: &mut Vec<Target>, msg: &MessageBench) {
+    let pairs = [
+        (WAKE, RAW_WAKE, 1.3, "the wake-up: iceoryx2's event is a Unix datagram read through a WaitSet's epoll, not one futex; the scheduler's wake-up of the sleeping receiver is in both"),
+        (POLL, RAW_POLL, 2.0, "the receive path: iceoryx2's sample loan, release and queue bookkeeping and deftgrip's checks (CRC, sequence, NaN) on every message, where the limit moves one cache line"),
+    ];
+    for (ours, limit, goal, why) in pairs {
+        let (Some(a), Some(b)) = (msg.variants.get(ours), msg.variants.get(limit)) else {
+            continue;
+        };
+        let ratio = |q: fn(&runtime::stats::Percentiles) -> u64| {
+            q(&a.one_way) as f64 / q(&b.one_way).max(1) as f64
+        };
+        let (r50, r99) = (ratio(|p| p.p50_ns), ratio(|p| p.p99_ns));
+        let met = r50 <= goal && r99 <= goal;
+        out.push(Target {
+            what: format!("{} ÷ {}, p50 and p99 (one-way)", a.name, b.name),
+            measured: format!(
+                "p50 {r50:.2}× ({} / {} µs), p99 {r99:.2}× ({} / {} µs)",
+                us(a.one_way.p50_ns),
+                us(b.one_way.p50_ns),
+                us(a.one_way.p99_ns),
+                us(b.one_way.p99_ns)
+            ),
+            goal: format!("≤ {goal}×"),
+            met: Some(met),
+            margin: if met {
+                format!("{:.2}× under at the worse of the two", goal / r50.max(r99))
+            } else {
+                format!("{:.2}× over at the worse of the two", r50.max(r99) / goal)
+            },
+            limit: (!met).then(|| {
+                format!(
+                    "what iceoryx2 and deftgrip add over the limit, {} µs at p50 and {} µs at p99, is {why}",
+                    us(a.one_way.p50_ns.saturating_sub(b.one_way.p50_ns)),
+                    us(a.one_way.p99_ns.saturating_sub(b.one_way.p99_ns))
+                )
+            }),
+        });
+    }
 }
 
 fn frame_targets(out: &mut Vec<Target>, frames: &FrameBench) {
@@ -999,19 +1106,24 @@ pub fn run(options: &Options) -> Result<Report> {
     };
     // Sections 3 and 4 first, before this process pins itself: the graphs' processes inherit
     // its CPU mask, and they pin themselves to the CPUs their graph names.
-    let (vision, slip) = if options.frames_only {
+    let (vision, slip) = if options.frames_only || options.hops_only {
+        let why = if options.hops_only {
+            "not run (--hops-only)"
+        } else {
+            "not run (frames only)"
+        };
         (
             VisionBench {
                 stage_names: Vec::new(),
                 stages: Vec::new(),
                 in_graph: None,
-                in_graph_error: Some("not run (frames only)".into()),
+                in_graph_error: Some(why.into()),
             },
             SlipBench {
                 threshold_mm_s: 0.0,
                 quiet_ms: 0.0,
                 runs: Vec::new(),
-                errors: vec!["not run (frames only)".into()],
+                errors: vec![why.into()],
                 wall_s: 0.0,
             },
         )
@@ -1206,6 +1318,18 @@ pub fn keep_sections(mut report: Report, earlier: Report) -> Report {
         earlier.machine.load_at_start,
         earlier.load_at_end,
         if kept_runs { " (but for the run the note above names)" } else { "" }
+    ));
+    rerender(report)
+}
+
+/// A `--hops-only` report made whole: sections 3 and 4 from `earlier`, the rest as measured.
+pub fn keep_cell_sections(mut report: Report, earlier: Report) -> Report {
+    report.vision = earlier.vision;
+    report.slip = earlier.slip;
+    report.notes.push(format!(
+        "Sections 3 and 4 are those of the run started {} (`{}`; load average {} at its start), \
+         kept by `--keep`; sections 1, 2 and 5 were measured by this run.",
+        earlier.started_at, earlier.command, earlier.machine.load_at_start,
     ));
     rerender(report)
 }

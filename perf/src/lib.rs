@@ -3,7 +3,8 @@
 //!
 //! - [`bench`] drives the two-process benchmarks from the main process (`deftgrip-bench`):
 //!   small messages over iceoryx2 busy-polling, iceoryx2 with WaitSet wake-ups and a Unix
-//!   socket (§1); frames of 64 KiB, 1 MiB and 1280×1024×3 as an iceoryx2 loan, as a copy into
+//!   socket, beside the machine's own limits — a futex wake-up and a polled cache line on a raw
+//!   shared page ([`raw`]) — (§1); frames of 64 KiB, 1 MiB and 1280×1024×3 as an iceoryx2 loan, as a copy into
 //!   the loan (control), over a Unix socket and as a plain memcpy (§2); memory (§5).
 //! - [`peer`] is the other process (`deftgrip-bench-peer`), pinned to the other core.
 //! - [`cell`] runs the graphs of `perf/graphs/`: vision per stage in one process and inside the
@@ -16,7 +17,7 @@
 //! receiver's clock just after the message passed its checks; the receiver returns its receive
 //! time in the echo's `origin_ns`. Timing goals are shown in the report, never asserted.
 
-#![forbid(unsafe_code)]
+#![deny(unsafe_code)]
 
 pub mod bench;
 pub mod cell;
@@ -25,4 +26,7 @@ pub mod machine;
 pub mod memory;
 pub mod peer;
 pub mod protocol;
+// The one module with unsafe code: mmap(2) and futex(2) for the machine's own limit.
+#[allow(unsafe_code)]
+pub mod raw;
 pub mod report;

@@ -24,6 +24,7 @@ use crate::link::{
     spin_receive, wait_receive,
 };
 use crate::protocol::Command;
+use crate::raw::RawLink;
 
 /// Where the peer connects and runs.
 #[derive(Debug, Clone)]
@@ -38,6 +39,8 @@ pub struct PeerArgs {
     pub socket: PathBuf,
     /// Largest frame payload.
     pub max_frame_bytes: usize,
+    /// The raw shared page the main process created ([`crate::raw`]).
+    pub raw: PathBuf,
 }
 
 struct Peer<'a> {
@@ -47,6 +50,9 @@ struct Peer<'a> {
     uds: UnixStream,
     buffer: Vec<u8>,
     uds_check: InputCheck,
+    raw: RawLink,
+    /// The last ping sequence seen on the raw page.
+    raw_last: u32,
 }
 
 /// Runs the peer until `quit` or the end of its standard input.
@@ -78,6 +84,8 @@ pub fn run(args: &PeerArgs) -> Result<()> {
         uds,
         buffer: vec![0u8; HEADER_BYTES + args.max_frame_bytes],
         uds_check: InputCheck::new(None),
+        raw: RawLink::open(&args.raw)?,
+        raw_last: 0,
     };
     let mut out = std::io::stdout().lock();
     writeln!(out, "ready {grant}")?;
@@ -92,6 +100,14 @@ pub fn run(args: &PeerArgs) -> Result<()> {
             Command::MsgUds { n } => peer.echo_socket(n),
             Command::FrameLoan { len, n } => peer.ack_loans(len, n),
             Command::FrameUds { len, n } => peer.ack_socket_frames(len, n),
+            Command::RawWake { n } => {
+                peer.echo_raw(n, false);
+                Ok(())
+            }
+            Command::RawPoll { n } => {
+                peer.echo_raw(n, true);
+                Ok(())
+            }
         };
         match result {
             Ok(()) => writeln!(out, "done")?,
@@ -131,6 +147,17 @@ impl Peer<'_> {
             self.echo(msg, received_ns)?;
         }
         Ok(())
+    }
+
+    /// Echoes `n` pings on the raw page with the time each arrived: waking the main process
+    /// with a futex, or leaving it to spin.
+    fn echo_raw(&mut self, n: u64, spin: bool) {
+        for _ in 0..n {
+            let (seq, _) = self.raw.ping().receive(self.raw_last, spin);
+            let received_ns = monotonic_ns();
+            self.raw_last = seq;
+            self.raw.pong().send(seq, received_ns, !spin);
+        }
     }
 
     fn echo_socket(&mut self, n: u64) -> Result<()> {

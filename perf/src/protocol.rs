@@ -38,6 +38,17 @@ pub enum Command {
         /// Frames.
         n: u64,
     },
+    /// Echo `n` pings on the raw shared page, sleeping in `FUTEX_WAIT` between them
+    /// ([`crate::raw`]: the machine's wake-up limit).
+    RawWake {
+        /// Messages.
+        n: u64,
+    },
+    /// Echo `n` pings on the raw shared page, spinning on its cache line (the polling limit).
+    RawPoll {
+        /// Messages.
+        n: u64,
+    },
     /// Leave.
     Quit,
 }
@@ -50,6 +61,8 @@ impl fmt::Display for Command {
             Command::MsgUds { n } => write!(f, "msg-uds {n}"),
             Command::FrameLoan { len, n } => write!(f, "frame-loan {len} {n}"),
             Command::FrameUds { len, n } => write!(f, "frame-uds {len} {n}"),
+            Command::RawWake { n } => write!(f, "raw-wake {n}"),
+            Command::RawPoll { n } => write!(f, "raw-poll {n}"),
             Command::Quit => write!(f, "quit"),
         }
     }
@@ -85,9 +98,11 @@ impl Command {
                 len: num(1)? as usize,
                 n: num(2)?,
             })),
+            Some("raw-wake") => expect(2).and(Ok(Command::RawWake { n: num(1)? })),
+            Some("raw-poll") => expect(2).and(Ok(Command::RawPoll { n: num(1)? })),
             Some("quit") => expect(1).and(Ok(Command::Quit)),
             _ => Err(format!(
-                "unknown command \"{line}\" (accepted: msg-poll N, msg-wake N, msg-uds N, frame-loan LEN N, frame-uds LEN N, quit)"
+                "unknown command \"{line}\" (accepted: msg-poll N, msg-wake N, msg-uds N, raw-wake N, raw-poll N, frame-loan LEN N, frame-uds LEN N, quit)"
             )),
         }
     }
@@ -108,6 +123,8 @@ mod tests {
                 n: 50,
             },
             Command::FrameUds { len: 65_536, n: 2 },
+            Command::RawWake { n: 9 },
+            Command::RawPoll { n: 11 },
             Command::Quit,
         ] {
             assert_eq!(Command::parse(&c.to_string()), Ok(c));

@@ -22,6 +22,7 @@ fn the_control_copy_is_slower_than_the_loan_and_the_loan_beats_one_memcpy() {
         command: "cargo test -p deftgrip-perf".into(),
         frame_sizes: vec![64 * 1024, FRAME_MAX_BYTES],
         frames_only: true,
+        hops_only: false,
         fifo: None,
         slip_run: Duration::ZERO,
         vision_frames: 0,
@@ -68,4 +69,61 @@ fn the_control_copy_is_slower_than_the_loan_and_the_loan_beats_one_memcpy() {
         !report.memory.shared.is_empty(),
         "the frame service's shared memory is listed"
     );
+}
+
+#[test]
+fn the_machines_limits_are_measured_beside_iceoryx2_and_set_its_ratios() {
+    let options = Options {
+        counts: Counts {
+            poll: 3_000,
+            wake: 300,
+            uds: 300,
+            frames: 10,
+            rounds: 3,
+            warmup_messages: 100,
+            warmup_frames: 5,
+        },
+        mode: "test".into(),
+        soak: Duration::ZERO,
+        prefix: format!("perflimit{}", std::process::id()),
+        peer: env!("CARGO_BIN_EXE_deftgrip-bench-peer").into(),
+        command: "cargo test -p deftgrip-perf".into(),
+        frame_sizes: vec![64 * 1024],
+        frames_only: false,
+        hops_only: true,
+        fifo: None,
+        slip_run: Duration::ZERO,
+        vision_frames: 0,
+        vision_graph: Duration::ZERO,
+        cell_only: false,
+        slip_only: false,
+        slip_config: None,
+    };
+    let report = perf::bench::run(&options).expect("the two-process benchmarks run");
+    let names: Vec<&str> = report
+        .messages
+        .variants
+        .iter()
+        .map(|s| s.name.as_str())
+        .collect();
+    assert_eq!(names.len(), 5, "{names:?}");
+    // Each limit gets as many messages as the iceoryx2 variant it bounds, and all arrive.
+    let counts: Vec<u64> = report
+        .messages
+        .variants
+        .iter()
+        .map(|s| s.one_way.count)
+        .collect();
+    assert_eq!(counts, [3_000, 300, 300, 3_000, 300], "{names:?}");
+    assert!(report.messages.variants.iter().all(|s| s.errors == 0));
+    let ratios: Vec<&str> = report
+        .targets
+        .iter()
+        .map(|t| t.what.as_str())
+        .filter(|w| w.contains('÷'))
+        .collect();
+    assert_eq!(ratios.len(), 2, "{ratios:?}");
+    assert!(ratios[0].contains("wake-up") && ratios[1].contains("polling"));
+    // The shared page is gone with the run.
+    assert!(!perf::raw::path_for(&options.prefix).exists());
 }

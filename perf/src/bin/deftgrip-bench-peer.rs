@@ -24,6 +24,9 @@ struct Args {
     /// Largest frame payload, bytes.
     #[arg(long, default_value_t = perf::link::FRAME_MAX_BYTES)]
     max_frame_bytes: usize,
+    /// The raw shared page the benchmark created.
+    #[arg(long)]
+    raw: PathBuf,
 }
 
 fn main() -> ExitCode {
@@ -34,6 +37,7 @@ fn main() -> ExitCode {
         priority: args.priority,
         socket: args.socket,
         max_frame_bytes: args.max_frame_bytes,
+        raw: args.raw,
     };
     match perf::peer::run(&peer) {
         Ok(()) => ExitCode::SUCCESS,

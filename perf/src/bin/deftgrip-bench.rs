@@ -39,9 +39,13 @@ struct Args {
     /// Only section 4 (the slip response).
     #[arg(long)]
     slip_only: bool,
-    /// With --slip-only: take sections 1, 2, 3 and 5 from this earlier report's JSON, so the
-    /// report written is whole.
-    #[arg(long, requires = "slip_only")]
+    /// Only sections 1, 2 and 5 (the two-process benchmarks against the machine's limits, and
+    /// memory).
+    #[arg(long, conflicts_with_all = ["cell_only", "slip_only"])]
+    hops_only: bool,
+    /// With --slip-only: take sections 1, 2, 3 and 5 from this earlier report's JSON; with
+    /// --hops-only, sections 3 and 4; so the report written is whole.
+    #[arg(long)]
     keep: Option<PathBuf>,
     /// With --slip-only: measure only this configuration of section 4 (`without` or `with`
     /// vision); with --keep, the other one comes from the earlier report.
@@ -124,11 +128,16 @@ fn main() -> ExitCode {
         vision_graph: std::time::Duration::from_secs(if args.quick { 5 } else { 20 }),
         cell_only: args.cell_only,
         slip_only: args.slip_only,
+        hops_only: args.hops_only,
         slip_config: args.slip_config.as_deref().map(|c| match c {
             "with" => perf::bench::SlipConfig::WithVision,
             _ => perf::bench::SlipConfig::WithoutVision,
         }),
     };
+    if args.keep.is_some() && !(args.slip_only || args.hops_only) {
+        eprintln!("deftgrip-bench: --keep needs --slip-only or --hops-only");
+        return ExitCode::from(2);
+    }
     // Read the earlier report before measuring, so a bad path fails at once.
     let earlier = match args.keep.as_ref().map(|p| {
         std::fs::read_to_string(p)
@@ -153,6 +162,7 @@ fn main() -> ExitCode {
     );
     let report = match perf::bench::run(&options) {
         Ok(r) => match earlier {
+            Some(e) if args.hops_only => perf::bench::keep_cell_sections(r, e),
             Some(e) => perf::bench::keep_sections(r, e),
             None => r,
         },
