@@ -742,7 +742,9 @@ impl Cell {
     /// `Place`), a failed grasp, or the timeout, and judges it from the ground truth.
     pub fn run_pick(&mut self) -> Result<PickOutcome> {
         if self.nodes[self.grasp].get::<Grasp>().is_none() {
-            bail!("run_pick needs the grasp machine as the cell's job; step a trial's own job with Cell::tick");
+            bail!(
+                "run_pick needs the grasp machine as the cell's job; step a trial's own job with Cell::tick"
+            );
         }
         let mut reached_end = false;
         loop {
@@ -1276,7 +1278,10 @@ pub(crate) mod tests {
             let mut cell = Cell::new(&cfg).unwrap();
             cell.messages = Some(Vec::new());
             let o = cell.run_pick().unwrap();
-            println!("== {name} {seed}: success {} damaged {} peak {:.1}", o.success, o.damaged, o.peak_force_n);
+            println!(
+                "== {name} {seed}: success {} damaged {} peak {:.1}",
+                o.success, o.damaged, o.peak_force_n
+            );
             let mut last_truth = 0;
             let mut lift = None;
             let mut line_out = String::new();
@@ -1292,7 +1297,13 @@ pub(crate) mod tests {
                         && s.beta > 0.0
                         && t < l + 400 * MS
                     {
-                        let _ = write!(line_out, " {}:{:.1}→{:.2}", (t - l) / MS, s.beta, s.setpoint_n);
+                        let _ = write!(
+                            line_out,
+                            " {}:{:.1}→{:.2}",
+                            (t - l) / MS,
+                            s.beta,
+                            s.setpoint_n
+                        );
                     }
                     if let (Some(l), AnyMessage::VisionEvent(e)) = (lift, m)
                         && t < l + 400 * MS
@@ -1302,7 +1313,9 @@ pub(crate) mod tests {
                     continue;
                 }
                 let line = match m {
-                    AnyMessage::GripCommand(c) => format!("grip {:.3} cause {}", c.force_n, c.cause),
+                    AnyMessage::GripCommand(c) => {
+                        format!("grip {:.3} cause {}", c.force_n, c.cause)
+                    }
                     AnyMessage::SlipState(s) if s.beta > 0.0 || s.setpoint_n != 0.0 => {
                         format!("beta {:.2} setpoint {:.3}", s.beta, s.setpoint_n)
                     }
@@ -1363,4 +1376,3 @@ pub(crate) mod tests {
         }
     }
 }
-

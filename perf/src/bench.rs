@@ -550,7 +550,13 @@ fn run_messages(pair: &mut Pair, counts: Counts) -> Result<MessageBench> {
         .map(|_| MessageSeries::new())
         .collect();
     // The limits get as many messages as the iceoryx2 variant they bound.
-    let totals = [counts.poll, counts.wake, counts.uds, counts.poll, counts.wake];
+    let totals = [
+        counts.poll,
+        counts.wake,
+        counts.uds,
+        counts.poll,
+        counts.wake,
+    ];
     // Warm-up, unrecorded.
     let (mut w1, mut w2) = (Latency::new(), Latency::new());
     pair.msg_poll(counts.warmup_messages, &mut w1, &mut w2)?;
@@ -796,8 +802,18 @@ fn targets(
 /// at p50 and p99. A report from before the limits were measured has no such rows.
 fn limit_targets(out: &mut Vec<Target>, msg: &MessageBench) {
     let pairs = [
-        (WAKE, RAW_WAKE, 1.3, "the wake-up: iceoryx2's event is a Unix datagram read through a WaitSet's epoll, not one futex; the scheduler's wake-up of the sleeping receiver is in both"),
-        (POLL, RAW_POLL, 2.0, "the receive path: iceoryx2's sample loan, release and queue bookkeeping and deftgrip's checks (CRC, sequence, NaN) on every message, where the limit moves one cache line"),
+        (
+            WAKE,
+            RAW_WAKE,
+            1.3,
+            "the wake-up: iceoryx2's event is a Unix datagram read through a WaitSet's epoll, not one futex; the scheduler's wake-up of the sleeping receiver is in both",
+        ),
+        (
+            POLL,
+            RAW_POLL,
+            2.0,
+            "the receive path: iceoryx2's sample loan, release and queue bookkeeping and deftgrip's checks (CRC, sequence, NaN) on every message, where the limit moves one cache line",
+        ),
     ];
     for (ours, limit, goal, why) in pairs {
         let (Some(a), Some(b)) = (msg.variants.get(ours), msg.variants.get(limit)) else {

@@ -20,13 +20,13 @@ use runtime::graph::{Graph, ProcessSpec};
 use serde::Serialize;
 use shm_types::service;
 use shm_types::{
-    ActuatorState, ArmCommand, CommandCause, ArmCommandKind, ArmMode, ArmState, GripCommand, GripMode, Phase,
-    PhaseEvent, SlipState, Stamp, WorldTruth,
+    ActuatorState, ArmCommand, ArmCommandKind, ArmMode, ArmState, CommandCause, GripCommand,
+    GripMode, Phase, PhaseEvent, SlipState, Stamp, WorldTruth,
 };
 use slip::process::Slip;
 use slip::{Covariance, SlipParams, Stage};
-use world::config::Waypoint;
 use world::ObjectSpec;
+use world::config::Waypoint;
 
 use crate::lockstep::{Cell, CellConfig};
 
@@ -216,12 +216,12 @@ impl Process for Rig {
         out: &mut impl Outbox,
     ) -> Result<runtime::Flow, StepError> {
         while inbox.next::<ArmState>(service::ARM_STATE)?.is_some() {}
-        while inbox.next::<ActuatorState>(service::ACTUATOR_STATE)?.is_some() {}
+        while inbox
+            .next::<ActuatorState>(service::ACTUATOR_STATE)?
+            .is_some()
+        {}
         while let Some(state) = inbox.next::<SlipState>(service::SLIP_STATE)? {
-            if self.regulate
-                && self.lifting
-                && (state.setpoint_n - self.commanded_n).abs() > 1e-4
-            {
+            if self.regulate && self.lifting && (state.setpoint_n - self.commanded_n).abs() > 1e-4 {
                 self.grip(
                     GripMode::Force,
                     CommandCause::TactileSlip,
@@ -694,7 +694,15 @@ pub fn run(opts: &Paper001Options) -> Result<Report> {
                 done,
                 trace,
                 ..
-            } = detection(&opts.graph, opts.seed, &ball, tactels, n, covariance, threshold_h)?;
+            } = detection(
+                &opts.graph,
+                opts.seed,
+                &ball,
+                tactels,
+                n,
+                covariance,
+                threshold_h,
+            )?;
             rows.push(row(
                 exp,
                 &format!("true positive: slip detected while the ball is pulled out (Γ {form})"),
@@ -902,8 +910,7 @@ pub fn run(opts: &Paper001Options) -> Result<Report> {
 
     // 2d: granola square held 20 s, regulator (from 1 N) against maximum force.
     let lift = Lift::dry(opts.seed + 500, 2);
-    let (held_r, crushed_r, _, _) =
-        lift_trial(&opts.graph, lift, &granola, 1.0, true, 4.0, 20.0)?;
+    let (held_r, crushed_r, _, _) = lift_trial(&opts.graph, lift, &granola, 1.0, true, 4.0, 20.0)?;
     let (held_m, crushed_m, _, _) = lift_trial(
         &opts.graph,
         lift,
@@ -1118,7 +1125,10 @@ mod tests {
     fn the_lift_rig_runs_paper_001_on_the_graphs_processes() {
         let graph = crate::lockstep::tests::sim_cell();
         let lib = world::objects::builtin();
-        let cup = world::objects::find(&lib, "styrofoam_cup").unwrap().1.clone();
+        let cup = world::objects::find(&lib, "styrofoam_cup")
+            .unwrap()
+            .1
+            .clone();
         let lift = Lift::dry(101, 2);
         let (held, crushed, increase, log) =
             lift_trial(&graph, lift, &cup, 0.8, true, 6.0, 2.0).unwrap();
@@ -1131,7 +1141,8 @@ mod tests {
         let (held_constant, ..) = lift_trial(&graph, lift, &cup, 0.8, false, 6.0, 2.0).unwrap();
         assert!(!held_constant, "a constant 0.8 N held the full cup");
         let (_, _, _, again) = lift_trial(&graph, lift, &cup, 0.8, true, 6.0, 2.0).unwrap();
-        let setpoints = |l: &[super::Tick]| l.iter().map(|t| t.state.setpoint_n).collect::<Vec<_>>();
+        let setpoints =
+            |l: &[super::Tick]| l.iter().map(|t| t.state.setpoint_n).collect::<Vec<_>>();
         assert_eq!(setpoints(&log), setpoints(&again));
     }
 
