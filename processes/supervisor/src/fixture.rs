@@ -2,7 +2,7 @@
 
 //! What the fault fixtures share: a periodic process that publishes synthetic tactile samples
 //! on its first output, with heartbeats from its loop, and lets the fixture decide what each
-//! sample (or the process) does wrong. Each fixture binary has one behaviour.
+//! sample (or the process) does wrong: `deftgrip-fixture` by its `fault` param.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -37,6 +37,30 @@ pub struct Params {
     /// Travels in `board_seq`, as the smoke graph's token.
     #[serde(default)]
     pub token: u32,
+    /// What goes wrong once it misbehaves (`deftgrip-fixture`).
+    #[serde(default)]
+    pub fault: Option<Fault>,
+}
+
+/// The faults `deftgrip-fixture` plays.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Fault {
+    /// Aborts (SIGABRT).
+    Crash,
+    /// Its loop hangs: alive, but no heartbeat and no sample any more.
+    Hang,
+    /// Every other sample carries a NaN force.
+    Nan,
+    /// Every other sample carries 5000 N, far outside what a tactel reads (finite, correctly
+    /// sealed: only a range check sees it).
+    Range,
+    /// Every other sample claims data captured one second ago (fresh `publish_ns`, old
+    /// `origin_ns`): older than any consumer's max age.
+    Stale,
+    /// Every sample is sent twice with the same sequence number (the second one raw, stamp and
+    /// CRC untouched).
+    Repeat,
 }
 
 fn default_count() -> u64 {

@@ -347,7 +347,7 @@ max_age = "20 ms"
 [[process.input]]
 service = "vision/event"
 [process.params]
-binary = "deftgrip-fixture-crash"
+binary = "deftgrip-fixture"
 
 [[process.input]]
 service = "supervisor/order"
@@ -417,7 +417,7 @@ on_miss = "safe_state"
             (0, 2, 30_000_000)
         );
         assert_eq!(p.processes[0].binary, "deftgrip-tactile");
-        assert_eq!(p.processes[2].binary, "deftgrip-fixture-crash");
+        assert_eq!(p.processes[2].binary, "deftgrip-fixture");
         assert_eq!(p.processes[0].deadline_ns, Some(10_000_000));
         let commands: Vec<&str> = p.commands.iter().map(|t| t.name).collect();
         assert_eq!(commands, ["supervisor/order", "grasp/grip_command"]);
@@ -425,7 +425,7 @@ on_miss = "safe_state"
 
     #[test]
     fn a_binary_with_a_path_is_refused() {
-        let bad = CELL.replace("deftgrip-fixture-crash", "/bin/sh");
+        let bad = CELL.replace("deftgrip-fixture", "/bin/sh");
         let g = Graph::parse(Path::new("c.toml"), &bad, None, 2).unwrap();
         let e = Plan::new(&g).unwrap_err();
         assert_eq!(e.key, "grasp.params.binary");

@@ -13,7 +13,7 @@ use shm_types::{BudgetViolation, SafetyOrder, SafetyOrderKind, ViolationKind, se
 const LIMIT: Duration = Duration::from_secs(60);
 
 /// A tactile-like fixture feeding the smoke consumer, plus the supervisor's settings.
-fn fixture_graph(cell: &Cell, kind: &str, binary: &str, settings: &str) -> std::path::PathBuf {
+fn fixture_graph(cell: &Cell, kind: &str, fault: &str, settings: &str) -> std::path::PathBuf {
     let marker = cell.path("marker");
     cell.graph(
         "g.toml",
@@ -36,7 +36,8 @@ kind = "{kind}"
 period = "10 ms"
 outputs = ["smoke/ping"]
 [process.params]
-binary = "{binary}"
+binary = "deftgrip-fixture"
+fault = "{fault}"
 after = 30
 once_marker = "{}"
 
@@ -99,7 +100,7 @@ fn a_crashed_process_is_detected_held_cleaned_and_restarted() {
     let cell = Cell::new("crash", LIMIT);
     let probe = Node::open(&cell.prefix, "probe", 90).unwrap();
     let order_in: Input<SafetyOrder> = Input::new(&probe, service::SUPERVISOR_ORDER, None).unwrap();
-    let g = fixture_graph(&cell, "tactile", "deftgrip-fixture-crash", "");
+    let g = fixture_graph(&cell, "tactile", "crash", "");
     let mut sup = cell.supervisor(&g, "run", &[]);
     let first = cell.pid_of("run", "sensor");
     let died = cell.wait_event("run", "died", Some("sensor"), Duration::from_secs(20));
@@ -146,7 +147,7 @@ fn a_crashed_process_is_detected_held_cleaned_and_restarted() {
 #[test]
 fn a_hung_process_is_killed_and_restarted() {
     let cell = Cell::new("hang", LIMIT);
-    let g = fixture_graph(&cell, "slip", "deftgrip-fixture-hang", "hang_ms = 600");
+    let g = fixture_graph(&cell, "slip", "hang", "hang_ms = 600");
     let mut sup = cell.supervisor(&g, "run", &[]);
     let first = cell.pid_of("run", "sensor");
     let stalled = cell.wait_event("run", "stalled", Some("sensor"), Duration::from_secs(20));
@@ -213,7 +214,7 @@ fn nan_out_of_range_stale_and_repeated_samples_are_rejected_and_logged() {
     let mut extra = String::new();
     for f in ["nan", "range", "stale", "repeat"] {
         extra += &format!(
-            "\n[[process]]\nname = \"{f}\"\nkind = \"smoke-producer\"\nperiod = \"10 ms\"\noutputs = [\"smoke/ping\"]\n[process.params]\nbinary = \"deftgrip-fixture-{f}\"\nafter = 5\ncount = 60\n"
+            "\n[[process]]\nname = \"{f}\"\nkind = \"smoke-producer\"\nperiod = \"10 ms\"\noutputs = [\"smoke/ping\"]\n[process.params]\nbinary = \"deftgrip-fixture\"\nfault = \"{f}\"\nafter = 5\ncount = 60\n"
         );
     }
     let g = cell.graph(
