@@ -91,6 +91,9 @@ pub struct Options {
     pub frames_only: bool,
     /// SCHED_FIFO priority for both processes; `None` leaves them SCHED_OTHER.
     pub fifo: Option<i32>,
+    /// With `fifo` unset: section 1 also measures every variant with both processes SCHED_FIFO
+    /// at this priority, interleaved with the SCHED_OTHER rounds (where granted).
+    pub fifo_rows: Option<i32>,
     /// Length of each slip-response run (§4), with and without vision.
     pub slip_run: Duration,
     /// Frames of the single-process vision loop per size (§3).
@@ -372,6 +375,47 @@ impl Pair {
         Ok(self.pong.counts().rejected_total() - rejected)
     }
 
+    /// Both processes to SCHED_FIFO at `priority` (`None`: SCHED_OTHER), each on its CPU:
+    /// `Ok(Err(why))` when either was refused (the peer stays as it was).
+    fn switch_policy(
+        &mut self,
+        main_cpu: Option<usize>,
+        priority: Option<i32>,
+    ) -> Result<Result<(), String>> {
+        let command = Command::Policy {
+            priority: priority.unwrap_or(0) as u32,
+        };
+        self.control.begin(command)?;
+        let answer = self.control.line()?;
+        if let Some(why) = answer.strip_prefix("refused ") {
+            return Ok(Err(format!("the peer: {why}")));
+        }
+        if answer != "done" {
+            bail!("peer, after \"{command}\": {answer}");
+        }
+        let grant = rt::apply(
+            RtRequest {
+                cpu: main_cpu,
+                priority,
+                ..RtRequest::default()
+            },
+            false,
+        )?;
+        let want = if priority.is_some() {
+            "SCHED_FIFO"
+        } else {
+            "SCHED_OTHER"
+        };
+        if grant.policy != want {
+            return Ok(Err(format!(
+                "this process: {want} not granted ({}): {}",
+                grant.policy,
+                grant.refused.join("; ")
+            )));
+        }
+        Ok(Ok(()))
+    }
+
     /// Ping-pong on the raw shared page: futex wake-ups, or both sides spinning.
     fn msg_raw(
         &mut self,
@@ -545,8 +589,28 @@ const UDS: usize = 2;
 const RAW_POLL: usize = 3;
 const RAW_WAKE: usize = 4;
 
-fn run_messages(pair: &mut Pair, counts: Counts) -> Result<MessageBench> {
-    let mut series: Vec<MessageSeries> = (0..MESSAGE_VARIANTS)
+/// Busy-polling messages per command under SCHED_FIFO: both processes spin at a realtime
+/// priority on the two CPUs of a small machine, so a round is cut into commands this long (a
+/// few tens of ms) with a pause between them in which both sleep and the rest of the machine
+/// runs.
+const FIFO_SPIN_CHUNK: u64 = 10_000;
+/// The pause between two such commands.
+const FIFO_PAUSE: Duration = Duration::from_millis(5);
+
+/// Section 1: the five variants in rotating rounds, under SCHED_OTHER and — when `fifo` asks
+/// for it and both processes are granted it — under SCHED_FIFO at `fifo`, the policy switched
+/// for both processes between the two halves of every round. Returns the section and, when
+/// SCHED_FIFO was asked for and refused, the refusal.
+fn run_messages(
+    pair: &mut Pair,
+    counts: Counts,
+    main_cpu: Option<usize>,
+    fifo: Option<i32>,
+) -> Result<(MessageBench, Option<String>)> {
+    let policies: Vec<Option<i32>> = std::iter::once(None).chain(fifo.map(Some)).collect();
+    // One policy (the run's own, `--fifo` or not): nothing to switch.
+    let switching = policies.len() > 1;
+    let mut series: Vec<MessageSeries> = (0..MESSAGE_VARIANTS * policies.len())
         .map(|_| MessageSeries::new())
         .collect();
     // The limits get as many messages as the iceoryx2 variant they bound.
@@ -565,19 +629,52 @@ fn run_messages(pair: &mut Pair, counts: Counts) -> Result<MessageBench> {
     pair.msg_raw(counts.warmup_messages, true, &mut w1, &mut w2)?;
     pair.msg_raw(counts.warmup_messages, false, &mut w1, &mut w2)?;
     let rounds = u64::from(counts.rounds.max(1));
-    for round in 0..rounds {
-        for k in 0..MESSAGE_VARIANTS as u64 {
-            let v = ((round + k) % MESSAGE_VARIANTS as u64) as usize;
-            let n = totals[v] / rounds + u64::from(round < totals[v] % rounds);
-            let s = &mut series[v];
-            s.errors += match v {
-                POLL => pair.msg_poll(n, &mut s.one_way, &mut s.half)?,
-                WAKE => pair.msg_wake(n, &mut s.one_way, &mut s.half)?,
-                UDS => pair.msg_uds(n, &mut s.one_way, &mut s.half)?,
-                RAW_POLL => pair.msg_raw(n, true, &mut s.one_way, &mut s.half)?,
-                _ => pair.msg_raw(n, false, &mut s.one_way, &mut s.half)?,
-            };
+    let mut refused = None;
+    'rounds: for round in 0..rounds {
+        for (p, policy) in policies.iter().enumerate() {
+            if p > 0 && refused.is_some() {
+                continue;
+            }
+            if switching && let Err(why) = pair.switch_policy(main_cpu, *policy)? {
+                refused = Some(why);
+                pair.switch_policy(main_cpu, None)?
+                    .map_err(|why| anyhow!("back to SCHED_OTHER: {why}"))?;
+                continue 'rounds;
+            }
+            let spinning = policy.is_some();
+            for k in 0..MESSAGE_VARIANTS as u64 {
+                let v = ((round + k) % MESSAGE_VARIANTS as u64) as usize;
+                let n = totals[v] / rounds + u64::from(round < totals[v] % rounds);
+                let s = &mut series[p * MESSAGE_VARIANTS + v];
+                let chunk = if spinning && (v == POLL || v == RAW_POLL) {
+                    FIFO_SPIN_CHUNK
+                } else {
+                    n
+                };
+                let mut left = n;
+                while left > 0 {
+                    let m = left.min(chunk.max(1));
+                    left -= m;
+                    s.errors += match v {
+                        POLL => pair.msg_poll(m, &mut s.one_way, &mut s.half)?,
+                        WAKE => pair.msg_wake(m, &mut s.one_way, &mut s.half)?,
+                        UDS => pair.msg_uds(m, &mut s.one_way, &mut s.half)?,
+                        RAW_POLL => pair.msg_raw(m, true, &mut s.one_way, &mut s.half)?,
+                        _ => pair.msg_raw(m, false, &mut s.one_way, &mut s.half)?,
+                    };
+                    if chunk < n {
+                        std::thread::sleep(FIFO_PAUSE);
+                    }
+                }
+            }
         }
+    }
+    if switching {
+        pair.switch_policy(main_cpu, None)?
+            .map_err(|why| anyhow!("back to SCHED_OTHER: {why}"))?;
+    }
+    if refused.is_some() {
+        series.truncate(MESSAGE_VARIANTS);
     }
     let names = [
         "iceoryx2 busy-polling",
@@ -593,7 +690,7 @@ fn run_messages(pair: &mut Pair, counts: Counts) -> Result<MessageBench> {
         "a sequence word and a stamp on one cache line of a page both processes map (/dev/shm), the receiver spinning on the word; no service, no checks",
         "the same page; the sender stores the word and FUTEX_WAKEs it, the receiver sleeps in FUTEX_WAIT on it: one syscall each side and the scheduler's wake-up between",
     ];
-    Ok(MessageBench {
+    let bench = MessageBench {
         payload: format!(
             "shm_types::TactileSample, {SAMPLE_BYTES} bytes (16 tactels); the limits carry a sequence and a stamp"
         ),
@@ -601,16 +698,38 @@ fn run_messages(pair: &mut Pair, counts: Counts) -> Result<MessageBench> {
         variants: series
             .iter()
             .enumerate()
-            .map(|(i, s)| Series {
-                name: names[i].to_string(),
-                method: methods[i].to_string(),
-                one_way: s.one_way.percentiles(),
-                half_round_trip: Some(s.half.percentiles()),
-                errors: s.errors,
+            .map(|(i, s)| {
+                let v = i % MESSAGE_VARIANTS;
+                let (name, method) = match policies[i / MESSAGE_VARIANTS] {
+                    None => (names[v].to_string(), methods[v].to_string()),
+                    Some(p) => (
+                        format!("{}{FIFO_SUFFIX}{p}", names[v]),
+                        format!(
+                            "{}; both processes SCHED_FIFO {p} (switched between the halves of each round{})",
+                            methods[v],
+                            if v == POLL || v == RAW_POLL {
+                                ", spinning cut into 10 000-message commands with 5 ms pauses"
+                            } else {
+                                ""
+                            }
+                        ),
+                    ),
+                };
+                Series {
+                    name,
+                    method,
+                    one_way: s.one_way.percentiles(),
+                    half_round_trip: Some(s.half.percentiles()),
+                    errors: s.errors,
+                }
             })
             .collect(),
-    })
+    };
+    Ok((bench, refused))
 }
+
+/// What a variant measured under SCHED_FIFO has after its name.
+const FIFO_SUFFIX: &str = ", SCHED_FIFO ";
 
 const FRAME_VARIANTS: [&str; 4] = [
     "iceoryx2 loan",
@@ -801,6 +920,13 @@ fn targets(
 /// a futex ping-pong (goal ≤ 1.3×), busy-polling against a polled cache line (goal ≤ 2×), each
 /// at p50 and p99. A report from before the limits were measured has no such rows.
 fn limit_targets(out: &mut Vec<Target>, msg: &MessageBench) {
+    for base in (0..msg.variants.len()).step_by(MESSAGE_VARIANTS) {
+        policy_limit_targets(out, msg, base);
+    }
+}
+
+/// [`limit_targets`] for the variants from `base` (one policy's five).
+fn policy_limit_targets(out: &mut Vec<Target>, msg: &MessageBench, base: usize) {
     let pairs = [
         (
             WAKE,
@@ -816,7 +942,10 @@ fn limit_targets(out: &mut Vec<Target>, msg: &MessageBench) {
         ),
     ];
     for (ours, limit, goal, why) in pairs {
-        let (Some(a), Some(b)) = (msg.variants.get(ours), msg.variants.get(limit)) else {
+        let (Some(a), Some(b)) = (
+            msg.variants.get(base + ours),
+            msg.variants.get(base + limit),
+        ) else {
             continue;
         };
         let ratio = |q: fn(&runtime::stats::Percentiles) -> u64| {
@@ -1173,6 +1302,7 @@ pub fn run(options: &Options) -> Result<Report> {
     };
     let mut messages = None;
     let mut frames = None;
+    let mut fifo_note = None;
     let mut peer_grant = String::from("not started (--cell-only)");
     if !(options.cell_only || options.slip_only) {
         let _ = runtime::node::cleanup_dead_nodes(&options.prefix);
@@ -1181,7 +1311,19 @@ pub fn run(options: &Options) -> Result<Report> {
         let peer = pair.peer_pid();
         record_resident(&mut memory, "after setup", started, me, peer);
         if !options.frames_only {
-            messages = Some(run_messages(&mut pair, options.counts)?);
+            // The interleaved SCHED_FIFO half only when the run itself is SCHED_OTHER.
+            let fifo_rows = options
+                .fifo
+                .is_none()
+                .then_some(options.fifo_rows)
+                .flatten();
+            let (bench, refused) = run_messages(&mut pair, options.counts, main_cpu, fifo_rows)?;
+            messages = Some(bench);
+            fifo_note = Some(match (fifo_rows, refused) {
+                (None, _) => "Section 1 has no SCHED_FIFO rows (`--fifo` runs everything at one policy; `--no-fifo-rows`)".to_string(),
+                (Some(p), None) => format!("Section 1's rows marked SCHED_FIFO {p} ran with both processes switched to SCHED_FIFO {p} (the slip path's priorities) between the halves of every round, granted to both; the other rows ran SCHED_OTHER in the same rounds."),
+                (Some(p), Some(why)) => format!("Section 1 has no SCHED_FIFO rows: SCHED_FIFO {p} was refused ({why})"),
+            });
         }
         frames = Some(run_frames(&mut pair, options.counts, &options.frame_sizes)?);
         record_resident(
@@ -1217,10 +1359,11 @@ pub fn run(options: &Options) -> Result<Report> {
              shared-memory bit set; WaitSet: epoll).",
             match options.fifo {
                 Some(p) => format!("SCHED_FIFO priority {p} requested for both processes (granted as listed)"),
-                None => "Both processes run SCHED_OTHER (no realtime priority requested, `--fifo` not given)".into(),
+                None => "Both processes run SCHED_OTHER but for section 1's SCHED_FIFO rows (`--fifo` not given)".into(),
             }
         ),
     ];
+    notes.extend(fifo_note);
     if machine.cores < 2 {
         notes.push("Fewer than 2 cores: both processes share one CPU, unpinned.".into());
     }

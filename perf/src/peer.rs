@@ -108,6 +108,15 @@ pub fn run(args: &PeerArgs) -> Result<()> {
                 peer.echo_raw(n, true);
                 Ok(())
             }
+            Command::Policy { priority } => {
+                // A refusal is an answer, not a failure: the benchmark goes on without it.
+                match switch_policy(args.cpu, priority) {
+                    Ok(()) => writeln!(out, "done")?,
+                    Err(e) => writeln!(out, "refused {e:#}")?,
+                }
+                out.flush()?;
+                continue;
+            }
         };
         match result {
             Ok(()) => writeln!(out, "done")?,
@@ -118,6 +127,32 @@ pub fn run(args: &PeerArgs) -> Result<()> {
             }
         }
         out.flush()?;
+    }
+    Ok(())
+}
+
+/// The peer's half of a policy switch ([`Command::Policy`]): granted, or an error naming why.
+fn switch_policy(cpu: Option<usize>, priority: u32) -> Result<()> {
+    let grant = rt::apply(
+        RtRequest {
+            cpu,
+            priority: (priority > 0).then_some(priority as i32),
+            ..RtRequest::default()
+        },
+        false,
+    )?;
+    let want = if priority > 0 {
+        "SCHED_FIFO"
+    } else {
+        "SCHED_OTHER"
+    };
+    if grant.policy != want || (priority > 0 && grant.priority != priority as i32) {
+        bail!(
+            "{want} {priority} not granted ({} {}): {}",
+            grant.policy,
+            grant.priority,
+            grant.refused.join("; ")
+        );
     }
     Ok(())
 }

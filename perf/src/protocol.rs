@@ -49,6 +49,12 @@ pub enum Command {
         /// Messages.
         n: u64,
     },
+    /// Switch to SCHED_FIFO at `priority`, or to SCHED_OTHER with 0; answers `done` only when
+    /// granted.
+    Policy {
+        /// SCHED_FIFO priority 1–99, or 0.
+        priority: u32,
+    },
     /// Leave.
     Quit,
 }
@@ -63,6 +69,7 @@ impl fmt::Display for Command {
             Command::FrameUds { len, n } => write!(f, "frame-uds {len} {n}"),
             Command::RawWake { n } => write!(f, "raw-wake {n}"),
             Command::RawPoll { n } => write!(f, "raw-poll {n}"),
+            Command::Policy { priority } => write!(f, "policy {priority}"),
             Command::Quit => write!(f, "quit"),
         }
     }
@@ -100,9 +107,12 @@ impl Command {
             })),
             Some("raw-wake") => expect(2).and(Ok(Command::RawWake { n: num(1)? })),
             Some("raw-poll") => expect(2).and(Ok(Command::RawPoll { n: num(1)? })),
+            Some("policy") => expect(2).and(Ok(Command::Policy {
+                priority: num(1)? as u32,
+            })),
             Some("quit") => expect(1).and(Ok(Command::Quit)),
             _ => Err(format!(
-                "unknown command \"{line}\" (accepted: msg-poll N, msg-wake N, msg-uds N, raw-wake N, raw-poll N, frame-loan LEN N, frame-uds LEN N, quit)"
+                "unknown command \"{line}\" (accepted: msg-poll N, msg-wake N, msg-uds N, raw-wake N, raw-poll N, policy PRIORITY, frame-loan LEN N, frame-uds LEN N, quit)"
             )),
         }
     }
@@ -125,6 +135,8 @@ mod tests {
             Command::FrameUds { len: 65_536, n: 2 },
             Command::RawWake { n: 9 },
             Command::RawPoll { n: 11 },
+            Command::Policy { priority: 84 },
+            Command::Policy { priority: 0 },
             Command::Quit,
         ] {
             assert_eq!(Command::parse(&c.to_string()), Ok(c));

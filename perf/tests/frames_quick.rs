@@ -1,35 +1,48 @@
-//! The quick frame benchmark, run for real between two processes: it must tell a copy from a
-//! loan. These are relationships between series of the same run, not timing goals.
+//! The quick two-process benchmarks, run for real: the frame benchmark must tell a copy from a
+//! loan, the message benchmark must measure the machine's limits beside iceoryx2. These are relationships between series of the same run, not timing goals.
 
 use std::time::Duration;
 
 use perf::bench::{Counts, Options};
 use perf::link::FRAME_MAX_BYTES;
 
-#[test]
-fn the_control_copy_is_slower_than_the_loan_and_the_loan_beats_one_memcpy() {
-    let options = Options {
-        counts: Counts {
-            frames: 60,
-            rounds: 3,
-            warmup_frames: 10,
-            ..Counts::QUICK
-        },
+/// A test run of the two-process benchmarks under prefix `name<pid>`: no soak, no cell.
+fn options(name: &str, counts: Counts, frame_sizes: Vec<usize>) -> Options {
+    Options {
+        counts,
         mode: "test".into(),
         soak: Duration::ZERO,
-        prefix: format!("perftest{}", std::process::id()),
+        prefix: format!("{name}{}", std::process::id()),
         peer: env!("CARGO_BIN_EXE_deftgrip-bench-peer").into(),
         command: "cargo test -p deftgrip-perf".into(),
-        frame_sizes: vec![64 * 1024, FRAME_MAX_BYTES],
-        frames_only: true,
+        frame_sizes,
+        frames_only: false,
         hops_only: false,
         fifo: None,
+        fifo_rows: None,
         slip_run: Duration::ZERO,
         vision_frames: 0,
         vision_graph: Duration::ZERO,
         cell_only: false,
         slip_only: false,
         slip_config: None,
+    }
+}
+
+#[test]
+fn the_control_copy_is_slower_than_the_loan_and_the_loan_beats_one_memcpy() {
+    let options = Options {
+        frames_only: true,
+        ..options(
+            "perftest",
+            Counts {
+                frames: 60,
+                rounds: 3,
+                warmup_frames: 10,
+                ..Counts::QUICK
+            },
+            vec![64 * 1024, FRAME_MAX_BYTES],
+        )
     };
     let report = perf::bench::run(&options).expect("the frame benchmark runs");
     let large = report.frames.sizes.last().expect("a large size");
@@ -74,30 +87,21 @@ fn the_control_copy_is_slower_than_the_loan_and_the_loan_beats_one_memcpy() {
 #[test]
 fn the_machines_limits_are_measured_beside_iceoryx2_and_set_its_ratios() {
     let options = Options {
-        counts: Counts {
-            poll: 3_000,
-            wake: 300,
-            uds: 300,
-            frames: 10,
-            rounds: 3,
-            warmup_messages: 100,
-            warmup_frames: 5,
-        },
-        mode: "test".into(),
-        soak: Duration::ZERO,
-        prefix: format!("perflimit{}", std::process::id()),
-        peer: env!("CARGO_BIN_EXE_deftgrip-bench-peer").into(),
-        command: "cargo test -p deftgrip-perf".into(),
-        frame_sizes: vec![64 * 1024],
-        frames_only: false,
         hops_only: true,
-        fifo: None,
-        slip_run: Duration::ZERO,
-        vision_frames: 0,
-        vision_graph: Duration::ZERO,
-        cell_only: false,
-        slip_only: false,
-        slip_config: None,
+        fifo_rows: Some(84),
+        ..options(
+            "perflimit",
+            Counts {
+                poll: 3_000,
+                wake: 300,
+                uds: 300,
+                frames: 10,
+                rounds: 3,
+                warmup_messages: 100,
+                warmup_frames: 5,
+            },
+            vec![64 * 1024],
+        )
     };
     let report = perf::bench::run(&options).expect("the two-process benchmarks run");
     let names: Vec<&str> = report
@@ -106,7 +110,16 @@ fn the_machines_limits_are_measured_beside_iceoryx2_and_set_its_ratios() {
         .iter()
         .map(|s| s.name.as_str())
         .collect();
-    assert_eq!(names.len(), 5, "{names:?}");
+    // SCHED_OTHER's five, then SCHED_FIFO's five where the machine grants it (a note says
+    // which).
+    let fifo = names.len() == 10;
+    assert!(names.len() == 5 || fifo, "{names:?}");
+    let granted = report.notes.iter().any(|n| n.contains("granted to both"));
+    assert_eq!(fifo, granted, "{:?}", report.notes);
+    assert!(
+        names[5..].iter().all(|n| n.ends_with(", SCHED_FIFO 84")),
+        "{names:?}"
+    );
     // Each limit gets as many messages as the iceoryx2 variant it bounds, and all arrive.
     let counts: Vec<u64> = report
         .messages
@@ -114,7 +127,11 @@ fn the_machines_limits_are_measured_beside_iceoryx2_and_set_its_ratios() {
         .iter()
         .map(|s| s.one_way.count)
         .collect();
-    assert_eq!(counts, [3_000, 300, 300, 3_000, 300], "{names:?}");
+    let five = [3_000, 300, 300, 3_000, 300];
+    assert_eq!(&counts[..5], &five, "{names:?}");
+    if fifo {
+        assert_eq!(&counts[5..], &five, "{names:?}");
+    }
     assert!(report.messages.variants.iter().all(|s| s.errors == 0));
     let ratios: Vec<&str> = report
         .targets
@@ -122,7 +139,7 @@ fn the_machines_limits_are_measured_beside_iceoryx2_and_set_its_ratios() {
         .map(|t| t.what.as_str())
         .filter(|w| w.contains('÷'))
         .collect();
-    assert_eq!(ratios.len(), 2, "{ratios:?}");
+    assert_eq!(ratios.len(), if fifo { 4 } else { 2 }, "{ratios:?}");
     assert!(ratios[0].contains("wake-up") && ratios[1].contains("polling"));
     // The shared page is gone with the run.
     assert!(!perf::raw::path_for(&options.prefix).exists());

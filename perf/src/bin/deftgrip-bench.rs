@@ -29,6 +29,14 @@ struct Args {
     /// both CPUs, so do not use it on a machine others are using.
     #[arg(long, value_parser = clap::value_parser!(i32).range(1..=99))]
     fifo: Option<i32>,
+    /// Priority of section 1's SCHED_FIFO rows: every variant is also measured with both
+    /// processes switched to SCHED_FIFO at it, interleaved with the SCHED_OTHER rounds, where
+    /// granted (default 84, the slip process's priority in the graphs).
+    #[arg(long, default_value_t = 84, value_parser = clap::value_parser!(i32).range(1..=99))]
+    fifo_rows: i32,
+    /// No SCHED_FIFO rows in section 1.
+    #[arg(long)]
+    no_fifo_rows: bool,
     /// Length of each slip-response run (§4), e.g. "10m", "300 s" (default 18 min, enough for
     /// 1000 judged slips per configuration at about one a second; 30 s with --quick).
     #[arg(long)]
@@ -123,6 +131,7 @@ fn main() -> ExitCode {
         frame_sizes: FRAME_SIZES.to_vec(),
         frames_only: false,
         fifo: args.fifo,
+        fifo_rows: (!args.no_fifo_rows).then_some(args.fifo_rows),
         slip_run,
         vision_frames: if args.quick { 100 } else { 1000 },
         vision_graph: std::time::Duration::from_secs(if args.quick { 5 } else { 20 }),
