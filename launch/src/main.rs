@@ -9,6 +9,7 @@ use clap::{Parser, Subcommand};
 use runtime::graph::Graph;
 use runtime::spawn::{Children, bin_dir};
 
+mod console;
 mod delays;
 mod echo;
 mod job;
@@ -316,6 +317,7 @@ fn run(
     }
     let started = Instant::now();
     let mut report = smoke_report::Report::default();
+    let mut events = console::Condensed::new(Duration::from_secs(10));
     let mut failures = Vec::new();
     while !children.is_empty() {
         if started.elapsed() > timeout {
@@ -327,7 +329,7 @@ fn run(
         }
         if let Some(line) = children.next_line(Duration::from_millis(20)) {
             if supervised {
-                supervisor_line(&line);
+                supervisor_line(&line, &mut events, started.elapsed());
             } else {
                 report.take(&line);
             }
@@ -344,10 +346,13 @@ fn run(
     }
     for line in children.lines() {
         if supervised {
-            supervisor_line(&line);
+            supervisor_line(&line, &mut events, started.elapsed());
         } else {
             report.take(&line);
         }
+    }
+    for line in events.finish() {
+        eprintln!("{line}");
     }
     if !supervised {
         report.print(&graph, started.elapsed());
@@ -372,8 +377,9 @@ fn run(
     Ok(ExitCode::SUCCESS)
 }
 
-/// Shows a supervisor line: events condensed, the summary as it is, the JSON summary not.
-fn supervisor_line(line: &runtime::spawn::Line) {
+/// Shows a supervisor line: events condensed (one line each, a repeated one counted rather than
+/// shown again: `events.jsonl` keeps them all), the summary as it is, the JSON summary not.
+fn supervisor_line(line: &runtime::spawn::Line, events: &mut console::Condensed, at: Duration) {
     let text = line.text.as_str();
     if text.starts_with("SUMMARY ") || text.starts_with("RUN_DIR ") {
         return;
@@ -382,13 +388,16 @@ fn supervisor_line(line: &runtime::spawn::Line) {
         match serde_json::from_str::<serde_json::Value>(json) {
             Ok(v) => {
                 let field = |k: &str| v.get(k).and_then(|x| x.as_str()).unwrap_or("").to_string();
-                eprintln!(
+                let text = format!(
                     "[event] {} {}: {} {}",
                     field("kind"),
                     field("process"),
                     field("what"),
                     field("reaction")
                 );
+                if let Some(shown) = events.line(&text, at) {
+                    eprintln!("{shown}");
+                }
             }
             Err(_) => eprintln!("[event] {json}"),
         }
