@@ -16,9 +16,10 @@ use bytemuck::Zeroable;
 use serde_json::{Map, Value, json};
 use shm_types::{
     ActuatorState, ArmCommand, ArmCommandKind, ArmMode, ArmState, BudgetViolation, CommandCause,
-    FrameHeader, GripCommand, GripMode, Health, Heartbeat, Message, Phase, PhaseEvent, PixelFormat,
-    ProcessState, SafetyOrder, SafetyOrderKind, SafetyReason, SafetyState, SceneState, SlipState,
-    Stamp, TactileSample, ViolationKind, VisionEvent, VisionEventKind, VisionIndexes, WorldTruth,
+    DecisionChannel, DecisionKind, FrameHeader, GripCommand, GripDecision, GripMode, Health,
+    Heartbeat, Message, Phase, PhaseEvent, PixelFormat, ProcessState, SafetyOrder, SafetyOrderKind,
+    SafetyReason, SafetyState, SceneState, SlipState, Stamp, TactileSample, ViolationKind,
+    VisionEvent, VisionEventKind, VisionIndexes, WorldTruth,
 };
 
 /// MCAP schema encoding of the JSON channels.
@@ -235,6 +236,21 @@ recordable!(PhaseEvent, |m| {
     "reason": m.reason,
     "attempt": m.attempt,
     "grip_n": m.grip_n,
+});
+
+recordable!(GripDecision, |m| {
+    "attempt": m.attempt,
+    "kind": m.kind,
+    "kind_name": name::<DecisionKind>(m.kind),
+    "channel": m.channel,
+    "channel_name": name::<DecisionChannel>(m.channel),
+    "evidence": m.evidence,
+    "threshold": m.threshold,
+    "from_n": m.from_n,
+    "to_n": m.to_n,
+    "floor_n": m.floor_n,
+    "ceiling_n": m.ceiling_n,
+    "stiffness_n_rad": m.stiffness_n_rad,
 });
 
 recordable!(Heartbeat, |m| {

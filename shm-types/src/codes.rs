@@ -156,6 +156,36 @@ code_enum! {
 }
 
 code_enum! {
+    /// What a [`crate::GripDecision`] decided.
+    pub enum DecisionKind {
+        /// The closing set the grasp's force window (floor and ceiling).
+        Window = 1,
+        /// Slip evidence raised the grip.
+        Raise = 2,
+        /// Slip evidence asked for more than the ceiling: the grip went to the ceiling.
+        Clamped = 3,
+        /// The floor crossed the ceiling: the object is put back rather than crushed.
+        Unholdable = 4,
+        /// Evidence of a slip already being answered: the raise in progress covers it.
+        Fused = 5,
+    }
+}
+
+code_enum! {
+    /// Which sensing channel a [`crate::GripDecision`] acted on.
+    pub enum DecisionChannel {
+        /// The closing itself (force and servo travel after contact).
+        Closing = 1,
+        /// The tactile slip regulator's β (001 §IV-F).
+        Tactile = 2,
+        /// A vision slip (l_diff) or rotation (h_diff) event (000 §III-E).
+        Vision = 3,
+        /// The path ahead: the margin for its accelerations once the lift-off holds.
+        Path = 4,
+    }
+}
+
+code_enum! {
     /// Safety state of the actuator (DESIGN §5).
     pub enum SafetyState {
         /// Commands are applied.

@@ -248,6 +248,9 @@ impl SlipState {
     pub const SLIP: u32 = 1 << 2;
     /// `flags` bit: F_G was clamped to the crush guard.
     pub const CLAMPED: u32 = 1 << 3;
+    /// `flags` bit: the lift is on (eq. 9 integrates); before it `setpoint_n` is only the
+    /// configured F_des, not a grip anyone asked for.
+    pub const LIFTING: u32 = 1 << 4;
 }
 
 /// A command to the hand, published by `grasp` only (one publisher admitted).
@@ -377,6 +380,41 @@ pub struct PhaseEvent {
 }
 const _: () = assert!(size_of::<PhaseEvent>() == 56 && align_of::<PhaseEvent>() == 8);
 finite!(PhaseEvent => |m| m.grip_n.is_finite());
+
+/// One decision of the grasp's grip-force policy (`grasp/decision`): which channel's evidence
+/// moved the grip, from what to what, and the force window it had to stay in. The supervisor
+/// writes every one into `events.jsonl`.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Pod, Zeroable, ZeroCopySend)]
+#[type_name("deftgrip.GripDecision.v1")]
+pub struct GripDecision {
+    /// `origin_ns` of the evidence (tactile sample, frame, actuator state) decided on.
+    pub stamp: Stamp,
+    /// Pick-and-place attempt, as in [`PhaseEvent::attempt`].
+    pub attempt: u32,
+    /// [`crate::DecisionKind`] code.
+    pub kind: u32,
+    /// [`crate::DecisionChannel`] code.
+    pub channel: u32,
+    /// The evidence: β (tactile), l_diff or h_diff (vision), the force at which closing
+    /// stopped (window).
+    pub evidence: f32,
+    /// What the evidence is measured against: H (tactile), the event's threshold (vision).
+    pub threshold: f32,
+    /// Grip before the decision, newtons per finger.
+    pub from_n: f32,
+    /// Grip after it, newtons per finger.
+    pub to_n: f32,
+    /// The window's floor: the least grip the slip evidence says is needed, newtons.
+    pub floor_n: f32,
+    /// The window's ceiling: the most the closing says the object takes, newtons.
+    pub ceiling_n: f32,
+    /// Contact stiffness the closing measured, newtons per radian of servo travel.
+    pub stiffness_n_rad: f32,
+}
+const _: () = assert!(size_of::<GripDecision>() == 72 && align_of::<GripDecision>() == 8);
+finite!(GripDecision => |m| all_finite(&[m.evidence, m.threshold, m.from_n, m.to_n, m.floor_n,
+    m.ceiling_n, m.stiffness_n_rad]));
 
 /// Liveness from inside a process's loop, published at a few hertz by every process.
 #[repr(C)]
@@ -604,6 +642,7 @@ stamped!(
     ArmCommand,
     ArmState,
     PhaseEvent,
+    GripDecision,
     Heartbeat,
     Health,
     BudgetViolation,

@@ -100,6 +100,7 @@ registry! {$
     sealed ArmCommand = "deftgrip.ArmCommand.v1";
     sealed ArmState = "deftgrip.ArmState.v1";
     plain PhaseEvent = "deftgrip.PhaseEvent.v1";
+    plain GripDecision = "deftgrip.GripDecision.v1";
     plain Heartbeat = "deftgrip.Heartbeat.v1";
     plain Health = "deftgrip.Health.v1";
     plain BudgetViolation = "deftgrip.BudgetViolation.v1";

@@ -56,6 +56,8 @@ topics! {
         "commands to the arm";
     PHASE = "grasp/phase", msg("deftgrip.PhaseEvent.v1"), false,
         "phase machine transitions";
+    GRIP_DECISION = "grasp/decision", msg("deftgrip.GripDecision.v1"), false,
+        "grip-force decisions: channel, evidence, old and new grip, the force window";
     ACTUATOR_STATE = "actuator/state", msg("deftgrip.ActuatorState.v1"), false,
         "what the hand actuator applied";
     ARM_STATE = "arm/state", msg("deftgrip.ArmState.v1"), false,

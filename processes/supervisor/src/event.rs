@@ -21,6 +21,8 @@ pub enum EventKind {
     Security,
     /// Start, stop, attach, clean-up.
     Info,
+    /// A decision of the grasp's grip-force policy (`grasp/decision`).
+    Grip,
 }
 
 /// One line of the event log.

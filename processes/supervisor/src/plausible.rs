@@ -58,6 +58,7 @@ unchecked!(
     shm_types::ActuatorState,
     shm_types::ArmState,
     shm_types::PhaseEvent,
+    shm_types::GripDecision,
     shm_types::Health,
     shm_types::BudgetViolation,
     shm_types::SafetyOrder,

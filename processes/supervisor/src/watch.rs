@@ -7,7 +7,7 @@ use iceoryx2::prelude::*;
 use runtime::node::{MAX_NODES, MAX_SUBSCRIBERS, Node, buffer_size, max_publishers};
 use runtime::{FrameInput, Input};
 use shm_types::service::{Payload, Topic};
-use shm_types::{Health, Heartbeat, Message, RejectReason};
+use shm_types::{GripDecision, Health, Heartbeat, Message, RejectReason};
 use supervisor::Observation;
 use supervisor::plausible::Plausible;
 
@@ -21,7 +21,7 @@ struct Typed<T: Message + ZeroCopySend> {
     index: usize,
     input: Input<T>,
     seen: [u64; 6],
-    wrap: fn(&T) -> Option<Observation>,
+    wrap: fn(usize, &T) -> Option<Observation>,
 }
 
 impl<T: Message + ZeroCopySend + Plausible> Watch for Typed<T> {
@@ -33,7 +33,7 @@ impl<T: Message + ZeroCopySend + Plausible> Watch for Typed<T> {
                 range += 1;
                 continue;
             }
-            match (self.wrap)(&m) {
+            match (self.wrap)(self.index, &m) {
                 Some(o) => out.push(o),
                 None => out.push(Observation::Message {
                     topic: self.index,
@@ -76,7 +76,7 @@ fn typed<T: Message + ZeroCopySend + Plausible>(
     node: &Node,
     topic: Topic,
     index: usize,
-    wrap: fn(&T) -> Option<Observation>,
+    wrap: fn(usize, &T) -> Option<Observation>,
 ) -> Result<Box<dyn Watch>> {
     Ok(Box::new(Typed {
         index,
@@ -86,7 +86,7 @@ fn typed<T: Message + ZeroCopySend + Plausible>(
     }))
 }
 
-fn plain<T>(_: &T) -> Option<Observation> {
+fn plain<T>(_: usize, _: &T) -> Option<Observation> {
     None
 }
 
@@ -100,10 +100,18 @@ pub fn open_all(node: &Node, topics: &[Topic]) -> Result<Vec<Box<dyn Watch>>> {
                 input: FrameInput::new(node, t, None)?,
             }) as Box<dyn Watch>,
             Payload::Message("deftgrip.Heartbeat.v1") => {
-                typed::<Heartbeat>(node, t, i, |h| Some(Observation::Heartbeat(*h)))?
+                typed::<Heartbeat>(node, t, i, |_, h| Some(Observation::Heartbeat(*h)))?
             }
             Payload::Message("deftgrip.Health.v1") => {
-                typed::<Health>(node, t, i, |h| Some(Observation::Health(*h)))?
+                typed::<Health>(node, t, i, |_, h| Some(Observation::Health(*h)))?
+            }
+            Payload::Message("deftgrip.GripDecision.v1") => {
+                typed::<GripDecision>(node, t, i, |topic, d| {
+                    Some(Observation::Grip {
+                        topic,
+                        decision: *d,
+                    })
+                })?
             }
             Payload::Message(name) => {
                 shm_types::with_message_type!(name, T => typed::<T>(node, t, i, plain::<T>)?,

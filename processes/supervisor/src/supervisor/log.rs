@@ -3,6 +3,47 @@
 use super::*;
 
 impl Supervisor {
+    /// One line for a grip-force decision: which channel, which evidence, old and new grip,
+    /// the window.
+    pub(super) fn grip_decision(&mut self, d: &shm_types::GripDecision, now: u64, wall: u64) {
+        use shm_types::{DecisionChannel, DecisionKind};
+        let kind = DecisionKind::try_from(d.kind).map_or("unknown", |k| k.name());
+        let channel = DecisionChannel::try_from(d.channel).map_or("unknown", |c| c.name());
+        let process = self
+            .plan
+            .by_id(d.stamp.source)
+            .map(|i| self.plan.processes[i].name.clone());
+        let evidence = match DecisionChannel::try_from(d.channel) {
+            Ok(DecisionChannel::Tactile) => format!("β {:.3} (H {:.3})", d.evidence, d.threshold),
+            Ok(DecisionChannel::Vision) => {
+                format!("value {:.2} (threshold {:.2})", d.evidence, d.threshold)
+            }
+            Ok(DecisionChannel::Path) => format!("the path's margin ×{:.2}", d.evidence),
+            _ => format!(
+                "closing stopped at {:.2} N, contact stiffness {:.0} N/rad",
+                d.evidence, d.stiffness_n_rad
+            ),
+        };
+        let reaction = match DecisionKind::try_from(d.kind) {
+            Ok(DecisionKind::Unholdable) => "object put back".to_string(),
+            Ok(DecisionKind::Fused) => "covered by the raise in progress".to_string(),
+            _ => String::new(),
+        };
+        self.log(
+            EventKind::Grip,
+            &kind.to_lowercase(),
+            process,
+            format!(
+                "pick {}: {channel}, {evidence}: grip {:.2} → {:.2} N, window {:.2}–{:.2} N",
+                d.attempt, d.from_n, d.to_n, d.floor_n, d.ceiling_n
+            ),
+            d.stamp.origin_ns,
+            now,
+            wall,
+            reaction,
+        );
+    }
+
     #[allow(clippy::too_many_arguments)]
     pub(super) fn log(
         &mut self,

@@ -75,6 +75,13 @@ pub enum Observation {
     Heartbeat(Heartbeat),
     /// A health report.
     Health(Health),
+    /// A grip-force decision seen on topic `topic`.
+    Grip {
+        /// Topic index.
+        topic: usize,
+        /// The decision.
+        decision: shm_types::GripDecision,
+    },
     /// A message (or frame header) seen on topic `topic` (index in [`Plan::topics`]).
     Message {
         /// Topic index.
@@ -425,6 +432,10 @@ impl Supervisor {
                 self.health(h, now, wall);
             }
             Observation::Message { topic, stamp } => self.measure(*topic, stamp, now, wall),
+            Observation::Grip { topic, decision } => {
+                self.measure(*topic, &decision.stamp, now, wall);
+                self.grip_decision(decision, now, wall);
+            }
             Observation::Rejected {
                 topic,
                 reason,

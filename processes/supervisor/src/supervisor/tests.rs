@@ -34,7 +34,7 @@ name = "grasp"
 kind = "grasp"
 trigger = "tactile/sample"
 deadline = "5 ms"
-outputs = ["grasp/grip_command"]
+outputs = ["grasp/grip_command", "grasp/decision"]
 [[process.input]]
 service = "tactile/sample"
 [[process.input]]
@@ -471,4 +471,40 @@ fn the_job_ends_when_grasp_exits_and_the_rest_stop_in_order() {
     }]);
     assert!(a.contains(&Action::Exit(0)));
     assert!(c.events("died").is_empty(), "stopping is not a fault");
+}
+
+#[test]
+fn a_grip_decision_becomes_one_grip_line_naming_the_grasp_the_evidence_and_the_window() {
+    let mut c = Cell::new();
+    let topic = c
+        .sup
+        .plan
+        .topics
+        .iter()
+        .position(|t| *t == shm_types::service::GRIP_DECISION)
+        .unwrap();
+    let mut d = shm_types::GripDecision::zeroed();
+    d.stamp = stamp(GRASP as u32 + 1, 1, 900 * MS, 901 * MS);
+    d.attempt = 3;
+    d.kind = shm_types::DecisionKind::Unholdable.code();
+    d.channel = shm_types::DecisionChannel::Tactile.code();
+    d.evidence = 12.5;
+    d.threshold = 0.05;
+    d.from_n = 4.2;
+    d.to_n = 4.2;
+    d.floor_n = 4.7;
+    d.ceiling_n = 4.2;
+    c.clock.advance(MS);
+    c.step(&[Observation::Grip { topic, decision: d }]);
+    let lines = c.events("unholdable");
+    assert_eq!(lines.len(), 1, "{:?}", c.actions);
+    let e = &lines[0];
+    assert_eq!(e.kind, EventKind::Grip);
+    assert_eq!(e.process.as_deref(), Some("grasp"));
+    assert_eq!(e.at_ns, 900 * MS);
+    assert!(e.detail.contains("pick 3") && e.detail.contains("tactile"), "{}", e.detail);
+    assert!(e.detail.contains("window 4.70–4.20 N"), "{}", e.detail);
+    assert_eq!(e.reaction, "object put back");
+    // A decision is not a fault.
+    assert!(c.sup.faults.iter().all(|f| f.what != "unholdable"));
 }
