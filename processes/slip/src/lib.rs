@@ -595,6 +595,30 @@ impl Regulator {
         }
     }
 
+    /// The hand was commanded `grip_n` at `now_ns` (`grasp/grip_command`). A controller that
+    /// does not apply F_G as it is (the grasp's evidence law) raises the grip by its own steps:
+    /// the hand applying such a rise is the same common-mode ramp as the one eq. (9)'s own
+    /// increases are blanked for, so a readable rise of the commanded grip blanks the detector
+    /// the same way. When the hand follows F_G (paper 001's regulator), its commands are the
+    /// rises already blanked at the sample that made them, and nothing changes.
+    pub fn on_grip_command(&mut self, grip_n: f32, now_ns: u64) {
+        if self.stage != Stage::Lifting
+            || self.params.blank_after_increase_ms == 0
+            || !grip_n.is_finite()
+        {
+            return;
+        }
+        if grip_n - self.blanked_at_n >= self.readable_rise_n.max(f32::EPSILON) {
+            self.blank_until_ns =
+                Some(now_ns.saturating_add(self.params.blank_after_increase_ms * 1_000_000));
+            self.blanked_at_n = grip_n;
+            self.buffers.clear();
+        } else if grip_n < self.blanked_at_n {
+            // A lower grip: rises are measured from it.
+            self.blanked_at_n = grip_n;
+        }
+    }
+
     /// One tactile sample: eqs. (2)–(9). Does not allocate.
     pub fn step(&mut self, sample: &TactileSample, now_ns: u64) -> SlipState {
         let n = self.params.n_tactels;
@@ -701,6 +725,9 @@ impl Regulator {
         }
         if clamped {
             flags |= SlipState::CLAMPED;
+        }
+        if self.stage == Stage::Lifting {
+            flags |= SlipState::LIFTING;
         }
         SlipState {
             stamp: Stamp::captured_at(sample.stamp.origin_ns),

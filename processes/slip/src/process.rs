@@ -7,7 +7,9 @@ use std::time::Duration;
 use contract::{Flow, Invalid, ProcessSpec};
 use contract::{InPort, Inbox, Outbox, Ports, Process, StepError, Wake};
 use shm_types::service;
-use shm_types::{Phase, PhaseEvent, ProcessState, RejectReason, SlipState, TactileSample};
+use shm_types::{
+    GripCommand, GripMode, Phase, PhaseEvent, ProcessState, RejectReason, SlipState, TactileSample,
+};
 
 use crate::{Regulator, SlipParams};
 
@@ -48,6 +50,9 @@ impl Process for Slip {
         inputs: &[
             // Phase transitions first, so a probe or lift applies to the sample that follows.
             InPort::optional(service::PHASE),
+            // The grip the hand was told, so a rise it applies is blanked (see
+            // `Regulator::on_grip_command`), before the sample that would see it.
+            InPort::optional(service::GRIP_COMMAND),
             InPort::required(service::TACTILE_SAMPLE),
         ],
         outputs: &[service::SLIP_STATE],
@@ -104,6 +109,12 @@ impl Process for Slip {
                     "lift from F_des {:.2} N: d_max {:.3?} N, a rise of {:.3} N or more blanks",
                     event.grip_n, self.regulator.d_max(), self.regulator.readable_rise_n()
                 );
+            }
+        }
+        while let Some(command) = inbox.next::<GripCommand>(service::GRIP_COMMAND)? {
+            if command.mode == GripMode::Force.code() {
+                self.regulator
+                    .on_grip_command(command.force_n, command.stamp.origin_ns);
             }
         }
         while let Some(sample) = inbox.next::<TactileSample>(service::TACTILE_SAMPLE)? {

@@ -813,3 +813,31 @@ fn a_rise_too_small_to_read_as_slip_does_not_blank_the_detector() {
         "rose {total} N before the blanking"
     );
 }
+
+#[test]
+fn a_readable_rise_of_the_commanded_grip_blanks_the_detector_and_a_smaller_one_does_not() {
+    let mut r = Regulator::new(&SlipParams::default()).unwrap();
+    let mut sample = TactileSample::zeroed();
+    sample.n_tactels = 2;
+    r.start_probe(0);
+    // Probing sees 0.2 N steps: the readable rise follows from d_max and H.
+    for k in 0..=10u64 {
+        sample.force_n[0] = 1.0 + 0.2 * (k % 2) as f32;
+        sample.force_n[1] = 1.0;
+        r.step(&sample, k * 10_000_000);
+    }
+    r.start_lift(1.0);
+    let rise = r.readable_rise_n();
+    assert!(rise > 0.0);
+    r.on_grip_command(1.0 + 0.5 * rise, 200_000_000);
+    assert_eq!(
+        r.blank_until_ns(),
+        None,
+        "a rise that cannot read as slip blanked"
+    );
+    r.on_grip_command(1.0 + 1.1 * rise, 210_000_000);
+    assert_eq!(
+        r.blank_until_ns(),
+        Some(210_000_000 + r.params().blank_after_increase_ms * 1_000_000)
+    );
+}
