@@ -127,6 +127,11 @@ pub struct VisionParams {
     pub slip_threshold_px: f32,
     /// Rotation when h_diff exceeds this during transport, pixels (eq. 8).
     pub rotation_threshold_px: f32,
+    /// After a raise of the grip (by either channel), l(0) and h(0) are taken again from the
+    /// first frame captured this long after the command, and earlier frames raise no slip or
+    /// rotation event, milliseconds. 0: after a vision tightening only, from the next frame
+    /// (000 §III-E as printed).
+    pub rereference_settle_ms: u64,
     /// Most contour points tracked for IfG3 (the contour is subsampled evenly).
     pub max_tracked_points: u32,
     /// Lucas–Kanade window side, pixels (odd).
@@ -170,6 +175,7 @@ impl Default for VisionParams {
             ifg4_threshold: 0.15,
             slip_threshold_px: 6.0,
             rotation_threshold_px: 6.0,
+            rereference_settle_ms: 0,
             max_tracked_points: 200,
             lk_window_px: 21,
             lk_levels: 3,

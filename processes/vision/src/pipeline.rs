@@ -104,6 +104,8 @@ struct GraspState {
     /// l(0) and h(0) (eqs. 7–8), set at the start of transport and after each tightening.
     reference: Option<(f32, f32)>,
     rereference: bool,
+    /// No reference is taken from a frame captured before this (the hand is applying a raise).
+    settle_until_ns: u64,
     slip_armed: bool,
     rotation_armed: bool,
 }
@@ -290,6 +292,18 @@ impl Vision {
     /// `VisionSlip`): l(0) and h(0) are taken again from the next frame (§III-E).
     pub fn tightened(&mut self) {
         self.grasp.rereference = true;
+    }
+
+    /// The grip was raised by a command whose origin is `origin_ns`: with
+    /// `rereference_settle_ms` > 0, l(0) and h(0) are taken again from the first frame captured
+    /// that long after it, and frames before it raise no slip or rotation event: while the hand
+    /// applies a raise the squeezed object's image changes (a soft one bulges, its bounding box
+    /// grows), which eq. (8) would read as a rotation and answer with another raise. With 0 it
+    /// is [`Vision::tightened`] (§III-E: the next frame).
+    pub fn tightened_at(&mut self, origin_ns: u64) {
+        self.grasp.rereference = true;
+        self.grasp.settle_until_ns =
+            origin_ns.saturating_add(self.params.rereference_settle_ms * 1_000_000);
     }
 
     /// Forgets the grasp (contact, H(0), references) and the previous frame.
@@ -661,13 +675,17 @@ impl Vision {
         if phase == Phase::Transport && both {
             let l = m.hand.distance(m.object);
             let h = m.object_bbox.height as f32;
-            if self.grasp.rereference || self.grasp.reference.is_none() {
+            let settling =
+                self.grasp.rereference && header.stamp.origin_ns < self.grasp.settle_until_ns;
+            if settling {
+                // The hand is applying a raise: no reference, no event from this frame.
+            } else if self.grasp.rereference || self.grasp.reference.is_none() {
                 self.grasp.reference = Some((l, h));
                 self.grasp.rereference = false;
                 self.grasp.slip_armed = true;
                 self.grasp.rotation_armed = true;
             }
-            if let Some((l0, h0)) = self.grasp.reference {
+            if let Some((l0, h0)) = self.grasp.reference.filter(|_| !settling) {
                 let l_diff = indexes::l_diff(l, l0);
                 let h_diff = indexes::h_diff(h, h0);
                 out.indexes.l_diff_px = l_diff;

@@ -130,8 +130,14 @@ impl Process for VisionProcess {
             }
         }
         while let Some(cmd) = inbox.next::<GripCommand>(service::GRIP_COMMAND)? {
-            if cmd.cause == CommandCause::VisionSlip.code() {
+            let settle = self.vision.params().rereference_settle_ms > 0;
+            if cmd.cause == CommandCause::VisionSlip.code() && !settle {
                 self.vision.tightened();
+            } else if settle
+                && (cmd.cause == CommandCause::VisionSlip.code()
+                    || cmd.cause == CommandCause::TactileSlip.code())
+            {
+                self.vision.tightened_at(cmd.stamp.origin_ns);
             }
         }
         let Some(frame) = inbox.frame(service::CAMERA_FRAME)? else {
