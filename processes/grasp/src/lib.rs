@@ -36,14 +36,19 @@
 
 #![forbid(unsafe_code)]
 
+pub mod force;
 pub mod process;
 
 use bytemuck::Zeroable;
 use serde::Deserialize;
 use shm_types::{
-    ActuatorState, ArmCommand, ArmCommandKind, ArmMode, ArmState, CommandCause, GripCommand,
-    GripMode, Phase, PhaseEvent, SlipState, Stamp, VisionEvent, VisionEventKind,
+    ActuatorState, ArmCommand, ArmCommandKind, ArmMode, ArmState, CommandCause, DecisionChannel,
+    DecisionKind, GripCommand, GripDecision, GripMode, Phase, PhaseEvent, SlipState, Stamp,
+    VisionEvent, VisionEventKind,
 };
+
+use force::{Decision, ForcePolicy, Step};
+pub use force::{ForceLaw, ForceParams};
 
 /// Which sensing channels the grasp uses.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
@@ -83,6 +88,9 @@ pub enum CorrectionStrategy {
     /// A rotation of `combined_rotation_deg` plus a translation of `combined_translation_mm`.
     Combined,
 }
+
+/// Tool speed downward from which the arm counts as lowering the object, mm/s.
+pub const LOWERING_MM_S: f32 = 5.0;
 
 /// Actuator states in a row that must show a held grip before a machine that has not picked
 /// yet adopts it (a restarted grasp process; 5 states = 50 ms at the actuator's 100 Hz).
@@ -157,6 +165,20 @@ pub struct GraspParams {
     pub combined_translation_mm: f32,
     /// Seed of the random axes of `random_rotation`.
     pub correction_seed: u64,
+    /// The grip-force policy: its law and force window ([`force`]).
+    pub force: ForceParams,
+    /// Lift-off before the transport path: the arm first raises the object this far, slowly,
+    /// millimetres; 0 goes straight into the path (papers 000 and 001).
+    pub lift_off_mm: f32,
+    /// Speed of the lift-off, millimetres per second.
+    pub lift_off_speed_mm_s: f32,
+    /// After the lift-off, the path starts once no slip was read for this long, milliseconds.
+    pub hold_quiet_ms: u64,
+    /// … or after this long at the latest, milliseconds.
+    pub hold_wait_ms: u64,
+    /// The grip the lift-off held is raised by this factor before the path (its accelerations
+    /// add to the load: 1 + a/g, 1.1 for 1 m/s²); 1 leaves it.
+    pub path_margin: f32,
 }
 
 impl Default for GraspParams {
@@ -192,6 +214,12 @@ impl Default for GraspParams {
             combined_rotation_deg: 15.0,
             combined_translation_mm: 10.0,
             correction_seed: 1,
+            force: ForceParams::default(),
+            lift_off_mm: 0.0,
+            lift_off_speed_mm_s: 15.0,
+            hold_quiet_ms: 150,
+            hold_wait_ms: 1_500,
+            path_margin: 1.0,
         }
     }
 }
@@ -241,6 +269,7 @@ impl GraspParams {
             ("translation_mm", self.translation_mm),
             ("combined_rotation_deg", self.combined_rotation_deg),
             ("combined_translation_mm", self.combined_translation_mm),
+            ("lift_off_mm", self.lift_off_mm),
         ];
         for (key, v) in correction {
             if !(v.is_finite() && (0.0..=1000.0).contains(&v)) {
@@ -249,6 +278,18 @@ impl GraspParams {
                     format!("{v}: must be a number from 0 to 1000"),
                 ));
             }
+        }
+        if !(self.path_margin.is_finite() && (1.0..=3.0).contains(&self.path_margin)) {
+            return Err(Invalid::new(
+                "path_margin",
+                format!("{}: accepted 1 to 3", self.path_margin),
+            ));
+        }
+        if !(self.lift_off_speed_mm_s.is_finite() && self.lift_off_speed_mm_s > 0.0) {
+            return Err(Invalid::new(
+                "lift_off_speed_mm_s",
+                format!("{}: must be a positive speed", self.lift_off_speed_mm_s),
+            ));
         }
         if !self.setpoint_deadband_n.is_finite() || self.setpoint_deadband_n < 0.0 {
             return Err(Invalid::new(
@@ -262,7 +303,7 @@ impl GraspParams {
                 format!("{}: must be 0 or more", self.tighten_step_n),
             ));
         }
-        Ok(())
+        self.force.validate()
     }
 }
 
@@ -298,6 +339,8 @@ pub struct Outputs {
     pub arm: Option<ArmCommand>,
     /// A phase transition.
     pub phase: Option<PhaseEvent>,
+    /// A decision of the grip-force policy.
+    pub decision: Option<GripDecision>,
 }
 
 /// Counters of the machine, for reports.
@@ -321,6 +364,8 @@ pub struct GraspCounts {
     pub arm_resends: u32,
     /// Motion commands given up after `arm_resends` sends with no answer from the arm.
     pub arm_unanswered: u32,
+    /// Picks put back because the grip they needed was above what they take (`Unholdable`).
+    pub unholdable: u32,
 }
 
 /// A motion command sent to an arm at rest, not yet answered by the arm moving.
@@ -422,6 +467,16 @@ pub struct GraspMachine {
     pending: [f32; 6],
     /// The last motion command sent to an arm at rest, until the arm reports moving.
     arm_wait: Option<ArmWait>,
+    /// The grip-force policy of the present grasp.
+    policy: ForcePolicy,
+    /// Tool position where the approach ended (the grasp pose), to put an object back.
+    grasp_pose: Option<[f32; 3]>,
+    /// The object is being put back (`Unholdable`): no more corrections.
+    putting_back: bool,
+    /// The lift-off of this transport is under way.
+    lifting_off: bool,
+    /// Lifted off, waiting for the grip to hold before the path: since when.
+    awaiting_hold: Option<u64>,
 }
 
 fn grip(
@@ -475,6 +530,16 @@ impl GraspMachine {
             rng: params.correction_seed | 1,
             pending: [0.0; 6],
             arm_wait: None,
+            policy: ForcePolicy::new(
+                &params.force,
+                params.crush_guard_n,
+                params.hold_floor_n,
+                params.tighten_step_n,
+            ),
+            grasp_pose: None,
+            putting_back: false,
+            lifting_off: false,
+            awaiting_hold: None,
         }
     }
 
@@ -491,6 +556,11 @@ impl GraspMachine {
     /// Corrections in the present pick and the accumulated offset of its grasp pose.
     pub fn correction(&self) -> (u32, [f32; 6]) {
         (self.corrections, self.offset)
+    }
+
+    /// The force window of the present grasp.
+    pub fn window(&self) -> force::Window {
+        self.policy.window()
     }
 
     /// Counters so far.
@@ -516,6 +586,23 @@ impl GraspMachine {
         out.phase = Some(e);
         self.phase = to;
         self.phase_since_ns = now_ns;
+    }
+
+    /// The message of a policy decision, stamped with the evidence's origin.
+    fn decision(&self, d: &Decision, origin_ns: u64) -> GripDecision {
+        let mut m = GripDecision::zeroed();
+        m.stamp = Stamp::captured_at(origin_ns);
+        m.attempt = self.attempt;
+        m.kind = d.kind.code();
+        m.channel = d.channel.code();
+        m.evidence = d.evidence;
+        m.threshold = d.threshold;
+        m.from_n = d.from_n;
+        m.to_n = d.to_n;
+        m.floor_n = d.window.floor_n;
+        m.ceiling_n = d.window.ceiling_n;
+        m.stiffness_n_rad = d.window.stiffness_n_rad;
+        m
     }
 
     fn in_phase_ms(&self, now_ns: u64) -> u64 {
@@ -751,6 +838,9 @@ impl GraspMachine {
         self.corrections = 0;
         self.offset = [0.0; 6];
         self.approach_moving = true;
+        self.policy.reset();
+        self.grasp_pose = None;
+        self.putting_back = false;
         out.arm = Some(arm(ArmCommandKind::Run, origin, 0));
         out.grip = Some(grip(
             GripMode::Open,
@@ -798,6 +888,7 @@ impl GraspMachine {
             && a.mode == ArmMode::Done.code()
             && self.approach_moving
         {
+            self.grasp_pose = Some([a.pose[0], a.pose[1], a.pose[2]]);
             out.grip = Some(grip(
                 GripMode::Close,
                 CommandCause::Phase,
@@ -887,6 +978,10 @@ impl GraspMachine {
     }
 
     fn grasp(&mut self, input: Input, origin: u64, now_ns: u64, out: &mut Outputs) {
+        // The closing measures the contact: force over servo travel (the window's ceiling).
+        if let Input::Actuator(a) = input {
+            self.policy.closing(a.position_rad, a.force_n);
+        }
         let stop_reason = match input {
             Input::Vision(e)
                 if self.p.sensing.vision() && e.kind == VisionEventKind::StopClosing.code() =>
@@ -916,7 +1011,11 @@ impl GraspMachine {
             self.p.initial_force_n
         };
         self.desired_n = self.clamp_grip(desired);
-        self.grip_n = self.desired_n;
+        let position = self.last_actuator.map_or(0.0, |a| a.position_rad);
+        let d = self.policy.stopped(position, self.desired_n);
+        out.decision = Some(self.decision(&d, origin));
+        self.grip_n = self.policy.grip_n();
+        self.desired_n = self.grip_n;
         out.grip = Some(grip(
             GripMode::Force,
             CommandCause::Phase,
@@ -939,56 +1038,108 @@ impl GraspMachine {
     }
 
     fn start_transport(&mut self, origin: u64, now_ns: u64, reason: u32, out: &mut Outputs) {
-        out.arm = Some(arm(ArmCommandKind::Run, origin, 1));
         self.transport_moving = false;
+        self.lifting_off = false;
+        self.awaiting_hold = None;
+        match self.grasp_pose {
+            Some(p) if self.p.lift_off_mm > 0.0 => {
+                // The lift-off: raise the object slowly off the table first. A grip that is not
+                // enough lets the pads slide up along an object the table still carries, slowly
+                // and with the slip read and answered, instead of letting the object fall out
+                // at the path's speed.
+                let mut c = arm(ArmCommandKind::MoveTo, origin, 0);
+                c.target[..3].copy_from_slice(&[p[0], p[1], p[2] + self.p.lift_off_mm]);
+                c.speed_mm_s = self.p.lift_off_speed_mm_s;
+                out.arm = Some(c);
+                self.lifting_off = true;
+            }
+            _ => out.arm = Some(arm(ArmCommandKind::Run, origin, 1)),
+        }
         self.enter(Phase::Transport, origin, now_ns, reason, out);
     }
 
     fn transport(&mut self, input: Input, origin: u64, now_ns: u64, out: &mut Outputs) {
-        match input {
+        if let Input::Actuator(a) = input {
+            self.policy.applied(a.force_n, now_ns);
+        }
+        // While the arm lowers the object the pads carry at most its weight, and what reads
+        // as slip is the table taking the object (the place pose is just above it).
+        let lowering = self.policy.law() == ForceLaw::Evidence
+            && self
+                .last_arm
+                .is_some_and(|a| a.segment >= 1 && a.velocity_mm_s[2] < -LOWERING_MM_S);
+        if input == Input::Tick && self.awaiting_hold.is_some() && !self.putting_back {
+            self.continue_path(origin, now_ns, out);
+        }
+        let step = match input {
+            _ if self.putting_back || lowering => Step::None,
             Input::Vision(e)
                 if self.p.sensing.vision()
                     && (e.kind == VisionEventKind::Slip.code()
                         || e.kind == VisionEventKind::Rotation.code()) =>
             {
-                let want = self.grip_n + self.p.tighten_step_n;
-                let next = self.clamp_grip(want);
-                if next > self.grip_n {
-                    self.grip_n = next;
-                    self.counts.vision_tightenings += 1;
-                    out.grip = Some(grip(
-                        GripMode::Force,
-                        CommandCause::VisionSlip,
-                        origin,
-                        next,
-                        0.0,
-                        0.0,
-                    ));
-                }
+                self.policy.vision(&e, now_ns)
             }
             Input::Slip(s) if self.p.sensing.tactile() => {
-                let want = s.setpoint_n;
-                if want > self.grip_n + self.p.setpoint_deadband_n {
-                    let next = self.clamp_grip(want);
-                    if next > self.grip_n {
-                        self.grip_n = next;
-                        self.counts.tactile_tightenings += 1;
-                        out.grip = Some(grip(
-                            GripMode::Force,
-                            CommandCause::TactileSlip,
-                            origin,
-                            next,
-                            0.0,
-                            0.0,
-                        ));
-                    }
+                // The paper's law keeps the grasp's setpoint deadband (001 eq. 9 as before).
+                if self.policy.law() == ForceLaw::Paper
+                    && s.setpoint_n <= self.grip_n + self.p.setpoint_deadband_n
+                {
+                    Step::None
+                } else {
+                    self.policy.tactile(&s, now_ns)
                 }
             }
+            _ => Step::None,
+        };
+        match step {
+            Step::None => {}
+            Step::Grip(d) | Step::Fused(d) => {
+                out.decision = Some(self.decision(&d, origin));
+                if d.to_n > self.grip_n {
+                    self.grip_n = d.to_n;
+                    let cause = if d.channel == DecisionChannel::Vision {
+                        self.counts.vision_tightenings += 1;
+                        CommandCause::VisionSlip
+                    } else {
+                        self.counts.tactile_tightenings += 1;
+                        CommandCause::TactileSlip
+                    };
+                    if d.kind == DecisionKind::Clamped {
+                        self.counts.guard_clamps += 1;
+                    }
+                    out.grip = Some(grip(GripMode::Force, cause, origin, d.to_n, 0.0, 0.0));
+                }
+            }
+            Step::Unholdable(d) => {
+                out.decision = Some(self.decision(&d, origin));
+                self.counts.unholdable += 1;
+                self.putting_back = true;
+                // Back to where it was picked, at the grip it takes; the place that follows
+                // sets it down and opens the hand.
+                let mut c = arm(ArmCommandKind::MoveTo, origin, 0);
+                if let Some(p) = self.grasp_pose {
+                    c.target[..3].copy_from_slice(&p);
+                    out.arm = Some(c);
+                }
+                self.transport_moving = false;
+            }
+        }
+        match input {
             Input::Arm(a) => {
-                if a.mode == ArmMode::Moving.code() && a.segment >= 1 {
+                // The lift-off and a putting back move within the segment the arm is on.
+                let own_motion = self.lifting_off || self.putting_back;
+                if a.mode == ArmMode::Moving.code() && (a.segment >= 1 || own_motion) {
                     self.transport_moving = true;
                 }
-                if self.transport_moving && a.mode == ArmMode::Done.code() && a.segment >= 1 {
+                let arrived = self.transport_moving && a.mode == ArmMode::Done.code();
+                if arrived && self.lifting_off && !self.putting_back {
+                    // Lifted off: on along the path once the grip holds.
+                    self.lifting_off = false;
+                    self.transport_moving = false;
+                    self.awaiting_hold = Some(now_ns);
+                    self.continue_path(origin, now_ns, out);
+                } else if arrived && (a.segment >= 1 || self.putting_back) {
                     // At the place pose the object rests on the table: relax the grip first;
                     // the actuator refuses to open a hand that still holds (DESIGN §5).
                     self.grip_n = 0.0;
@@ -1004,6 +1155,36 @@ impl GraspMachine {
                 }
             }
             _ => {}
+        }
+    }
+
+    /// After the lift-off the path starts once no slip was read for `hold_quiet_ms` (and no
+    /// raise is being applied), or after `hold_wait_ms` at the latest: an object still slipping
+    /// at the lift-off speed would fall at the path's.
+    fn continue_path(&mut self, origin: u64, now_ns: u64, out: &mut Outputs) {
+        let Some(since) = self.awaiting_hold else {
+            return;
+        };
+        let waited = now_ns.saturating_sub(since) >= self.p.hold_wait_ms * 1_000_000;
+        if waited
+            || !self
+                .policy
+                .slipping(now_ns, self.p.hold_quiet_ms * 1_000_000)
+        {
+            self.awaiting_hold = None;
+            out.arm = Some(arm(ArmCommandKind::Run, origin, 1));
+            if let Some(d) = self.policy.path_margin(self.p.path_margin) {
+                out.decision = Some(self.decision(&d, origin));
+                self.grip_n = d.to_n;
+                out.grip = Some(grip(
+                    GripMode::Force,
+                    CommandCause::Phase,
+                    origin,
+                    d.to_n,
+                    0.0,
+                    0.0,
+                ));
+            }
         }
     }
 

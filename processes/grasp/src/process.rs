@@ -7,7 +7,8 @@ use contract::{Flow, Invalid, ProcessSpec};
 use contract::{InPort, Inbox, Outbox, Ports, Process, StepError, Wake};
 use shm_types::service;
 use shm_types::{
-    ActuatorState, ArmState, Phase, SafetyOrder, SafetyOrderKind, SlipState, VisionEvent,
+    ActuatorState, ArmState, DecisionKind, Phase, SafetyOrder, SafetyOrderKind, SlipState,
+    VisionEvent,
 };
 
 use crate::{GraspMachine, GraspParams, Input, Outputs};
@@ -20,6 +21,8 @@ pub struct Grasp {
     arm_ack_ms: u64,
     /// Arm resends and unanswered commands last logged.
     arm_reported: (u32, u32),
+    /// The entry publishes `grasp/decision`.
+    decisions: bool,
 }
 
 impl Grasp {
@@ -53,6 +56,27 @@ impl Grasp {
         if let Some(a) = o.arm {
             out.send(service::ARM_COMMAND, a)?;
         }
+        if let Some(d) = o.decision {
+            let kind = DecisionKind::try_from(d.kind).map_or("?", |k| k.name());
+            if d.kind == DecisionKind::Unholdable.code() {
+                tracing::warn!(
+                    "unholdable: the slip evidence asks for {:.2} N, the closing allows {:.2} N: putting the object back",
+                    d.floor_n,
+                    d.ceiling_n
+                );
+            } else {
+                tracing::debug!(
+                    "grip {kind}: {:.2} → {:.2} N (window {:.2}–{:.2} N)",
+                    d.from_n,
+                    d.to_n,
+                    d.floor_n,
+                    d.ceiling_n
+                );
+            }
+            if self.decisions {
+                out.send(service::GRIP_DECISION, d)?;
+            }
+        }
         Ok(o)
     }
 }
@@ -69,7 +93,12 @@ impl Process for Grasp {
             InPort::optional(service::VISION_EVENT),
             InPort::optional(service::SLIP_STATE),
         ],
-        outputs: &[service::PHASE, service::GRIP_COMMAND, service::ARM_COMMAND],
+        outputs: &[
+            service::PHASE,
+            service::GRIP_COMMAND,
+            service::ARM_COMMAND,
+            service::GRIP_DECISION,
+        ],
     };
 
     fn new(params: &GraspParams, entry: &ProcessSpec) -> Result<Self, Invalid> {
@@ -91,6 +120,7 @@ impl Process for Grasp {
             arm_resends: params.arm_resends,
             arm_ack_ms: params.arm_ack_ms,
             arm_reported: (0, 0),
+            decisions: entry.outputs.contains(&service::GRIP_DECISION),
         })
     }
 
@@ -149,7 +179,7 @@ impl Process for Grasp {
     fn stop(&mut self) {
         let c = self.machine.counts();
         println!(
-            "GRASP {{\"picks_started\":{},\"picks_released\":{},\"picks_failed\":{},\"vision_tightenings\":{},\"tactile_tightenings\":{},\"guard_clamps\":{},\"arm_resends\":{},\"arm_unanswered\":{}}}",
+            "GRASP {{\"picks_started\":{},\"picks_released\":{},\"picks_failed\":{},\"vision_tightenings\":{},\"tactile_tightenings\":{},\"guard_clamps\":{},\"arm_resends\":{},\"arm_unanswered\":{},\"unholdable\":{}}}",
             c.picks_started,
             c.picks_released,
             c.picks_failed,
@@ -157,7 +187,8 @@ impl Process for Grasp {
             c.tactile_tightenings,
             c.guard_clamps,
             c.arm_resends,
-            c.arm_unanswered
+            c.arm_unanswered,
+            c.unholdable
         );
     }
 }

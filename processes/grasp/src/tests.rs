@@ -5,10 +5,16 @@ use shm_types::{ArmCommandKind, SafetyState};
 
 const MS: u64 = 1_000_000;
 
+/// The papers' law: these picks check the phase machine against papers 000 and 001; the
+/// evidence law has its own tests below and in `force`.
 fn params(sensing: Sensing) -> GraspParams {
     GraspParams {
         sensing,
         start_delay_ms: 0,
+        force: ForceParams {
+            law: ForceLaw::Paper,
+            ..ForceParams::default()
+        },
         ..GraspParams::default()
     }
 }
@@ -43,6 +49,7 @@ fn slip(setpoint_n: f32, t: u64) -> Input {
     let mut s = SlipState::zeroed();
     s.stamp = Stamp::captured_at(t);
     s.setpoint_n = setpoint_n;
+    s.flags = SlipState::CALIBRATED | SlipState::LIFTING;
     Input::Slip(s)
 }
 
