@@ -18,8 +18,8 @@ use runtime::graph::Graph;
 use runtime::{Input, Node};
 use serde::{Deserialize, Serialize};
 use shm_types::{
-    ActuatorState, CommandCause, GripCommand, Phase, PhaseEvent, SlipState, VisionIndexes,
-    WorldTruth, service,
+    ActuatorState, CommandCause, DecisionKind, GripCommand, GripDecision, Phase, PhaseEvent,
+    SlipState, VisionIndexes, WorldTruth, service,
 };
 
 use crate::report;
@@ -64,6 +64,9 @@ pub struct PickRow {
     /// The phases the grasp machine entered, from Approach on, in order.
     #[serde(default)]
     pub phases: Vec<String>,
+    /// The grasp put the object back: the grip it needs is above what it takes.
+    #[serde(default)]
+    pub unholdable: bool,
 }
 
 #[derive(Debug)]
@@ -83,6 +86,8 @@ struct Open {
     flags: u32,
     /// Phases entered since Approach.
     phases: Vec<String>,
+    /// An `Unholdable` decision was seen.
+    unholdable: bool,
 }
 
 /// Grip commands that wait for the actuator state that applied them.
@@ -97,6 +102,7 @@ pub struct Observer {
     actuator: Input<ActuatorState>,
     slip: Option<Input<SlipState>>,
     indexes: Option<Input<VisionIndexes>>,
+    decisions: Option<Input<GripDecision>>,
     names: Vec<String>,
     budget_ns: u64,
     open: Option<Open>,
@@ -284,6 +290,11 @@ impl Observer {
             } else {
                 None
             },
+            decisions: if publishes(service::GRIP_DECISION) {
+                Some(Input::new(&node, service::GRIP_DECISION, age)?)
+            } else {
+                None
+            },
             indexes: if publishes(service::VISION_INDEXES) {
                 Some(Input::new(&node, service::VISION_INDEXES, age)?)
             } else {
@@ -392,6 +403,15 @@ impl Observer {
                 }
             }
         }
+        if let Some(decisions) = &self.decisions {
+            while let Some(d) = decisions.receive(now)? {
+                if d.kind == DecisionKind::Unholdable.code()
+                    && let Some(open) = &mut self.open
+                {
+                    open.unholdable = true;
+                }
+            }
+        }
         while let Some(p) = self.phase.receive(now)? {
             self.on_phase(&p);
         }
@@ -439,6 +459,7 @@ impl Observer {
                     peak_force_n: 0.0,
                     flags: 0,
                     phases: Vec::new(),
+                    unholdable: false,
                 });
             }
             Phase::Place => {
@@ -471,11 +492,13 @@ impl Observer {
         };
         self.rows.push(PickRow {
             object: name,
-            success: judge(
-                open.reached_place,
-                open.flags & WorldTruth::HELD != 0,
-                open.dropped_before_place,
-            ),
+            success: !open.unholdable
+                && judge(
+                    open.reached_place,
+                    open.flags & WorldTruth::HELD != 0,
+                    open.dropped_before_place,
+                ),
+            unholdable: open.unholdable,
             dropped: open.flags & WorldTruth::DROPPED != 0,
             damaged: open.flags & (WorldTruth::DAMAGED | WorldTruth::CRUSHED) != 0,
             peak_force_n: open.peak_force_n,
@@ -524,7 +547,13 @@ pub fn markdown(graph_name: &str, rows: &[PickRow]) -> String {
         s += &format!(
             "| {} | {} | {} | {:.2} | {} | {:.1} | {:.1} | {} |\n",
             r.object,
-            if r.success { "yes" } else { "no" },
+            if r.unholdable {
+                "put back (unholdable)"
+            } else if r.success {
+                "yes"
+            } else {
+                "no"
+            },
             if r.damaged { "yes" } else { "no" },
             r.peak_force_n,
             r.slips_corrected,

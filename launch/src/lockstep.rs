@@ -333,6 +333,9 @@ pub struct PickOutcome {
     /// Their latency from the capture of the sample or frame that caused them to the
     /// actuator's step that applied them, p50 and p99, virtual ns (0 when there were none).
     pub slip_to_applied_ns: [u64; 2],
+    /// The grasp found the grip the object needs above what it takes (`Unholdable`) and put
+    /// it back.
+    pub unholdable: bool,
 }
 
 /// One camera frame as vision saw it, for calibration and plots.
@@ -765,8 +768,12 @@ impl Cell {
         let t = self.world().world().truth();
         let flag = |bit| t.flags & bit != 0;
         let counts = self.machine().counts();
+        let unholdable = counts.unholdable > 0;
         Ok(PickOutcome {
-            success: crate::job::judge(reached_end, self.held_seen, flag(WorldTruth::DROPPED)),
+            // An object put back was not placed.
+            success: !unholdable
+                && crate::job::judge(reached_end, self.held_seen, flag(WorldTruth::DROPPED)),
+            unholdable,
             damaged: flag(WorldTruth::DAMAGED),
             crushed: flag(WorldTruth::CRUSHED),
             dropped: flag(WorldTruth::DROPPED),
@@ -1023,12 +1030,31 @@ pub fn run_baseline(cfg: &CellConfig, force_n: f64) -> PickOutcome {
         corrections: 0,
         corrections_applied: 0,
         slip_to_applied_ns: [0, 0],
+        unholdable: false,
     }
+}
+
+/// The least constant grip per finger, newtons, that carries the object of `cfg` along the
+/// cell's path without dropping it (damage aside), found by bisection on [`run_baseline`] to
+/// 2 %; `None` when even the servo's maximum does not. The world's truth, not something a
+/// controller could know: the denominator of the force economy.
+pub fn least_holding_grip(cfg: &CellConfig) -> Option<f32> {
+    let holds = |f: f64| run_baseline(cfg, f).success;
+    let (mut lo, mut hi) = (0.0f64, world::baseline::MAX_FORCE_N);
+    if !holds(hi) {
+        return None;
+    }
+    while hi - lo > 0.02 * hi.max(0.05) {
+        let mid = 0.5 * (lo + hi);
+        if holds(mid) { hi = mid } else { lo = mid }
+    }
+    Some(hi as f32)
 }
 
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
+    use shm_types::{DecisionKind, GripDecision, Message, SlipState, service};
 
     fn spec(name: &str) -> ObjectSpec {
         let lib = world::objects::builtin();
@@ -1264,6 +1290,101 @@ pub(crate) mod tests {
         assert!(e.contains("640") && e.contains("320"), "{e}");
     }
 
+    #[test]
+    fn an_object_that_needs_more_than_it_takes_is_put_back_undamaged_with_the_unholdable_event() {
+        // A tofu-like block, heavy and slippery: at μ = 0.15 its 150 g need about 4.9 N per
+        // finger, and it is damaged at 5 N (k = 0.6 N/mm, 50 mm wide, strain 0.33), below the
+        // crush guard (6 N): only the window the closing sets keeps it whole.
+        let mut object = spec("tofu_a");
+        object.name = "heavy_slippery_block".into();
+        object.mass_kg = 0.150;
+        object.friction.dry = 0.15;
+        object.friction.wet = 0.10;
+        object.damage = world::objects::Damage::Soft { strain: 0.33 };
+        let cfg = CellConfig::from_graph(&sim_cell(), &object, Sensing::Both, 5).unwrap();
+        let mut cell = Cell::new(&cfg).unwrap();
+        cell.messages = Some(Vec::new());
+        let o = cell.run_pick().unwrap();
+        let decisions: Vec<GripDecision> = cell
+            .messages
+            .take()
+            .unwrap()
+            .into_iter()
+            .filter_map(|(_, _, _, m)| GripDecision::unwrap(&m))
+            .collect();
+        let unholdable = decisions
+            .iter()
+            .find(|d| d.kind == DecisionKind::Unholdable.code())
+            .unwrap_or_else(|| panic!("no Unholdable decision: {o:?} {decisions:?}"));
+        assert!(unholdable.floor_n > unholdable.ceiling_n, "{unholdable:?}");
+        assert!(o.unholdable && !o.success, "{o:?}");
+        assert!(
+            !o.damaged && !o.crushed,
+            "damaged instead of put back: {o:?}"
+        );
+        // Every grip it was given stayed inside the window.
+        for d in &decisions {
+            assert!(d.to_n <= d.ceiling_n + 1e-5, "{d:?}");
+        }
+        // Back on the table where it was picked.
+        let t = cell.world().world().truth();
+        assert_eq!(t.flags & WorldTruth::HELD, 0, "still held: {t:?}");
+    }
+
+    #[test]
+    fn every_slip_read_in_transport_is_answered_and_every_raise_reaches_the_hand() {
+        for (name, seed) in [("tofu_a", 12), ("lunch_cup", 11), ("oden_radish_a", 3)] {
+            let cfg = config(name, Sensing::Both, seed);
+            let mut cell = Cell::new(&cfg).unwrap();
+            cell.messages = Some(Vec::new());
+            let o = cell.run_pick().unwrap();
+            let log = cell.messages.take().unwrap();
+            let mut transport = false;
+            let mut lowering = false;
+            let mut read = Vec::new();
+            let mut answered = Vec::new();
+            let mut raises = Vec::new();
+            let mut applied = Vec::new();
+            for (_, _, topic, m) in &log {
+                match m {
+                    AnyMessage::PhaseEvent(e) => transport = e.to == Phase::Transport.code(),
+                    AnyMessage::ArmState(a) if *topic == service::ARM_STATE.name => {
+                        lowering = a.segment >= 1 && a.velocity_mm_s[2] < -grasp::LOWERING_MM_S;
+                    }
+                    AnyMessage::SlipState(s)
+                        if transport && !lowering && s.flags & SlipState::SLIP != 0 =>
+                    {
+                        read.push(s.stamp.origin_ns);
+                    }
+                    AnyMessage::GripDecision(d) => {
+                        answered.push(d.stamp.origin_ns);
+                        if d.kind == DecisionKind::Raise.code()
+                            || d.kind == DecisionKind::Clamped.code()
+                        {
+                            raises.push(d.stamp.origin_ns);
+                        }
+                    }
+                    AnyMessage::ActuatorState(a) if *topic == service::ACTUATOR_STATE.name => {
+                        applied.push(a.stamp.origin_ns);
+                    }
+                    _ => {}
+                }
+            }
+            assert!(!read.is_empty(), "{name}: no slip was read: {o:?}");
+            let unanswered: Vec<_> = read.iter().filter(|t| !answered.contains(t)).collect();
+            // After an Unholdable decision the object is being put back: nothing more to answer.
+            let put_back = o.unholdable;
+            assert!(
+                unanswered.is_empty() || put_back,
+                "{name}: {} of {} slips read got no decision",
+                unanswered.len(),
+                read.len()
+            );
+            let lost: Vec<_> = raises.iter().filter(|t| !applied.contains(t)).collect();
+            assert!(lost.is_empty(), "{name}: raises never applied: {lost:?}");
+        }
+    }
+
     /// Prints the messages of one pick (debugging aid):
     /// `DEFTGRIP_PICK=lunch_cup:12 cargo test -p deftgrip -- --ignored --nocapture message_timeline`.
     #[test]
@@ -1319,8 +1440,29 @@ pub(crate) mod tests {
                     AnyMessage::SlipState(s) if s.beta > 0.0 || s.setpoint_n != 0.0 => {
                         format!("beta {:.2} setpoint {:.3}", s.beta, s.setpoint_n)
                     }
-                    AnyMessage::PhaseEvent(e) => format!("phase {} -> {}", e.from, e.to),
-                    AnyMessage::VisionEvent(e) => format!("vision event {}", e.kind),
+                    AnyMessage::PhaseEvent(e) => {
+                        format!(
+                            "phase {} -> {} reason {} grip {:.3}",
+                            e.from, e.to, e.reason, e.grip_n
+                        )
+                    }
+                    AnyMessage::VisionEvent(e) => {
+                        format!(
+                            "vision event {} value {:.2}/{:.2}",
+                            e.kind, e.value, e.threshold
+                        )
+                    }
+                    AnyMessage::GripDecision(d) => format!(
+                        "decision {} ch {} ev {:.3} {:.3}→{:.3} window {:.2}–{:.2} k {:.0}",
+                        d.kind,
+                        d.channel,
+                        d.evidence,
+                        d.from_n,
+                        d.to_n,
+                        d.floor_n,
+                        d.ceiling_n,
+                        d.stiffness_n_rad
+                    ),
                     AnyMessage::WorldTruth(w) if t >= last_truth + 10 * MS => {
                         last_truth = t;
                         format!(

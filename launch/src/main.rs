@@ -16,6 +16,7 @@ mod job;
 mod lockstep;
 mod params_check;
 mod plot;
+mod repeat;
 mod replay;
 mod report;
 mod smoke_report;
@@ -55,6 +56,10 @@ enum Command {
         /// time and deterministic for the seed.
         #[arg(long = "virtual")]
         virtual_clock: bool,
+        /// Run the job this many times, with seeds S, S+1, … (S from --seed, default 1), each
+        /// in `seed-<s>/` of the run folder, and print one table over all picks.
+        #[arg(long, default_value_t = 1)]
+        repeat: u32,
     },
     /// Print the messages of one service of a running graph.
     Echo {
@@ -111,8 +116,18 @@ fn main() -> ExitCode {
             run_dir,
             seed,
             virtual_clock,
+            repeat,
         } => {
-            if virtual_clock {
+            if repeat > 1 {
+                run_repeated(
+                    &graph,
+                    timeout_s,
+                    run_dir,
+                    seed.unwrap_or(1),
+                    repeat,
+                    virtual_clock,
+                )
+            } else if virtual_clock {
                 run_virtual(&graph, seed, run_dir)
             } else {
                 run(&graph, Duration::from_secs(timeout_s), run_dir, seed)
@@ -195,6 +210,55 @@ fn check(paths: &[PathBuf]) -> Result<ExitCode> {
     } else {
         ExitCode::SUCCESS
     })
+}
+
+/// `--repeat N`: the job on seeds `first`, `first + 1`, …, then one table over all picks.
+fn run_repeated(
+    path: &Path,
+    timeout_s: u64,
+    run_dir: Option<PathBuf>,
+    first: u64,
+    n: u32,
+    virtual_clock: bool,
+) -> Result<ExitCode> {
+    let graph = Graph::load(path)?;
+    let dir = run_dir.unwrap_or_else(|| default_run_dir(&graph));
+    let mut runs = Vec::new();
+    let mut failed = Vec::new();
+    for seed in (first..).take(n as usize) {
+        let sub = dir.join(format!("seed-{seed}"));
+        println!("== seed {seed} → {}", sub.display());
+        let result = if virtual_clock {
+            run_virtual(path, Some(seed), Some(sub.clone()))
+        } else {
+            run(
+                path,
+                Duration::from_secs(timeout_s),
+                Some(sub.clone()),
+                Some(seed),
+            )
+        };
+        match result.and_then(|_| repeat::read_picks(&sub)) {
+            Ok(rows) => runs.push((seed, rows)),
+            Err(e) => failed.push(format!("seed {seed}: {e:#}")),
+        }
+    }
+    let seeds: Vec<u64> = runs.iter().map(|(s, _)| *s).collect();
+    let foods = repeat::tally(&graph, &runs)?;
+    let executor = if virtual_clock {
+        "virtual clock"
+    } else {
+        "realtime"
+    };
+    let md = repeat::markdown(&graph, &seeds, executor, &foods);
+    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+    let out = dir.join("summary.md");
+    std::fs::write(&out, &md).with_context(|| format!("writing {}", out.display()))?;
+    println!("\n{md}\n  {}", out.display());
+    if !failed.is_empty() {
+        bail!("{}", failed.join("; "));
+    }
+    Ok(ExitCode::SUCCESS)
 }
 
 fn run_virtual(path: &Path, seed: Option<u64>, run_dir: Option<PathBuf>) -> Result<ExitCode> {

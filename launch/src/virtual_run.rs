@@ -79,6 +79,7 @@ pub fn picks(graph: &Graph, seed: Option<u64>) -> Result<(u64, Vec<PickRow>)> {
             outcome,
             duration_s: o.duration_s,
             phases,
+            unholdable: o.unholdable,
         });
     }
     Ok((seed, rows))

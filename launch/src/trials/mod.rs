@@ -11,11 +11,13 @@
 pub mod paper000;
 pub mod paper001;
 pub mod paper002;
+pub mod random;
 
 use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::{Result, bail};
+use grasp::Sensing;
 use runtime::graph::Graph;
 
 /// `deftgrip trials --paper N [--objects FILE] [--trials N] [--out DIR]`.
@@ -23,7 +25,7 @@ use runtime::graph::Graph;
 pub struct TrialsArgs {
     /// Which paper: 000 (Table I), 001, 002.
     #[arg(long)]
-    pub paper: String,
+    pub paper: Option<String>,
     /// Your own object library (TOML, as processes/world/objects.toml) instead of the paper's.
     #[arg(long)]
     pub objects: Option<PathBuf>,
@@ -47,14 +49,49 @@ pub struct TrialsArgs {
     /// with `deftgrip vision`) instead of the graph's one range.
     #[arg(long)]
     pub object_hsv: bool,
+    /// Paper 000 and `--random`: the sensing channels of the controller (vision, tactile,
+    /// both). Default: paper 000's own (vision) for `--paper 000`, both for `--random`.
+    #[arg(long, value_parser = ["vision", "tactile", "both"])]
+    pub sensing: Option<String>,
+    /// Instead of a paper: draw this many objects from wide property ranges nobody tuned for
+    /// (`trials/random.rs`) and report success, damage and force economy by property bin.
+    #[arg(long, conflicts_with = "paper")]
+    pub random: Option<usize>,
+}
+
+fn sensing(name: Option<&str>, default: Sensing) -> Sensing {
+    match name {
+        Some("vision") => Sensing::Vision,
+        Some("tactile") => Sensing::Tactile,
+        Some("both") => Sensing::Both,
+        _ => default,
+    }
 }
 
 /// Runs the trials of one paper and writes its report.
 pub fn command(args: &TrialsArgs) -> Result<ExitCode> {
     let graph = Graph::load(&args.graph)?;
-    match args.paper.trim_start_matches('0') {
+    if let Some(n) = args.random {
+        let report = random::run(&random::RandomOptions {
+            n,
+            seed: args.seed,
+            sensing: sensing(args.sensing.as_deref(), Sensing::Both),
+            threads: std::thread::available_parallelism().map_or(2, |n| n.get()),
+            graph,
+        })?;
+        print!("{}", report.markdown());
+        for p in report.write(&args.out)? {
+            println!("wrote {}", p.display());
+        }
+        return Ok(ExitCode::SUCCESS);
+    }
+    let Some(paper) = &args.paper else {
+        bail!("give --paper 000|001|002 or --random N");
+    };
+    match paper.trim_start_matches('0') {
         "" => {
             let opts = paper000::Paper000Options {
+                sensing: sensing(args.sensing.as_deref(), Sensing::Vision),
                 objects: args.objects.clone(),
                 trials: args.trials,
                 seed: args.seed,
@@ -91,9 +128,6 @@ pub fn command(args: &TrialsArgs) -> Result<ExitCode> {
             }
             Ok(ExitCode::SUCCESS)
         }
-        _ => bail!(
-            "--paper {}: accepted values are 000, 001 and 002",
-            args.paper
-        ),
+        _ => bail!("--paper {paper}: accepted values are 000, 001 and 002"),
     }
 }
