@@ -24,7 +24,7 @@ use recording::read::{self, FileInfo, RecordedMessage};
 use runtime::graph::Graph;
 use serde::Serialize;
 use shm_types::{
-    CommandCause, FrameHeader, GripCommand, Phase, PhaseEvent, SlipState, TactileSample,
+    CommandCause, FrameHeader, GripCommand, GripMode, Phase, PhaseEvent, SlipState, TactileSample,
     VisionIndexes, service,
 };
 
@@ -264,7 +264,16 @@ fn replay_slip(graph: &Graph, s: &Session) -> Result<OutputDiff> {
     phases.sort_by_key(|p| p.stamp.publish_ns);
     let mut states: Vec<SlipState> = s.states.clone();
     states.sort_by_key(|x| x.stamp.publish_ns);
+    // The grip commands the slip process read (its blanking follows them), when it reads them.
+    let mut grips: Vec<GripCommand> =
+        if spec.inputs.iter().any(|i| i.topic == service::GRIP_COMMAND) {
+            s.grips.clone()
+        } else {
+            Vec::new()
+        };
+    grips.sort_by_key(|g| g.stamp.publish_ns);
     let mut next_phase = 0;
+    let mut next_grip = 0;
     let mut synced = false;
     let mut epoch = states.first().map(|x| x.stamp.epoch);
     for state in &states {
@@ -275,16 +284,28 @@ fn replay_slip(graph: &Graph, s: &Session) -> Result<OutputDiff> {
                 .map_err(|e| anyhow::anyhow!("slip params of \"{}\": {e}", spec.name))?;
             synced = false;
         }
-        apply_until(
-            &phases,
-            &mut next_phase,
-            state.stamp.publish_ns,
-            |p| p.stamp.publish_ns,
-            |p| {
-                regulator.on_phase(p, p.stamp.origin_ns);
-                synced |= is_reset(p);
-            },
-        );
+        // Phase events and grip commands published before this state, in publish order.
+        loop {
+            let phase_ns = phases.get(next_phase).map(|p| p.stamp.publish_ns);
+            let grip_ns = grips.get(next_grip).map(|g| g.stamp.publish_ns);
+            let due = |t: Option<u64>| t.filter(|&t| t < state.stamp.publish_ns);
+            match (due(phase_ns), due(grip_ns)) {
+                (Some(p), g) if g.is_none_or(|g| p <= g) => {
+                    let e = &phases[next_phase];
+                    regulator.on_phase(e, e.stamp.origin_ns);
+                    synced |= is_reset(e);
+                    next_phase += 1;
+                }
+                (_, Some(_)) => {
+                    let g = &grips[next_grip];
+                    if g.mode == GripMode::Force.code() {
+                        regulator.on_grip_command(g.force_n, g.stamp.origin_ns);
+                    }
+                    next_grip += 1;
+                }
+                _ => break,
+            }
+        }
         let Some(sample) = samples.get(&(state.sample_seq, state.stamp.origin_ns)) else {
             out.missing_input += 1;
             continue;
@@ -377,8 +398,15 @@ fn replay_vision(graph: &Graph, s: &Session, files: &[PathBuf]) -> Result<Output
                 publish_ns,
                 |g| g.stamp.publish_ns,
                 |g| {
-                    if g.cause == CommandCause::VisionSlip.code() {
+                    // As the vision process does (`VisionProcess::step`).
+                    let settle = vision.params().rereference_settle_ms > 0;
+                    if g.cause == CommandCause::VisionSlip.code() && !settle {
                         vision.tightened();
+                    } else if settle
+                        && (g.cause == CommandCause::VisionSlip.code()
+                            || g.cause == CommandCause::TactileSlip.code())
+                    {
+                        vision.tightened_at(g.stamp.origin_ns);
                     }
                 },
             );

@@ -153,7 +153,10 @@ fn report_of_a_one_pick_run_has_its_plots_and_numbers() {
         "latency.png",
     ] {
         let (w, h, pixels) = decode(&report_dir.join(png));
-        assert!(w >= 1200 && h >= 500, "{png}: {w}×{h}");
+        // latency.png has one panel per chain with data, plus one for the corrective commands
+        // when the pick had any (a well-held egg may ride the jerk out).
+        let least = if png == "latency.png" { 380 } else { 500 };
+        assert!(w >= 1200 && h >= least, "{png}: {w}×{h}");
         // Non-trivial: a good share of the pixels is not the white background, in several
         // colours (lines of different series, axes, text).
         let px: Vec<&[u8]> = pixels.chunks(3).collect();
@@ -170,6 +173,13 @@ fn report_of_a_one_pick_run_has_its_plots_and_numbers() {
         serde_json::from_str(&std::fs::read_to_string(run_dir.join("picks.json")).unwrap())
             .unwrap();
     let pick = &picks[0];
+    let (_, latency_h, _) = decode(&report_dir.join("latency.png"));
+    if pick["latency_samples"].as_u64().unwrap_or(0) > 0 {
+        assert!(
+            latency_h >= 680,
+            "corrections measured but no panel: {latency_h}"
+        );
+    }
     let ok = pick["success"] == true && pick["damaged"] == false;
     assert!(
         md.contains(&format!(

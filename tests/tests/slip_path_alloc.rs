@@ -127,6 +127,11 @@ impl Cell100Hz {
             self.world.apply_arm(&a);
         }
         if let Some(g) = out.grip {
+            // As in the graph, the slip process reads the grip command (its blanking).
+            if g.mode == shm_types::GripMode::Force.code() {
+                let (_, n) = counted(|| self.slip.on_grip_command(g.force_n, g.stamp.origin_ns));
+                self.record(1, n);
+            }
             self.last_grip = Some(g);
             self.actuator_cycle(Some(g), now);
         }
@@ -202,6 +207,10 @@ fn slip_path_steps_allocate_nothing_after_warm_up() {
         sensing: Sensing::Tactile,
         picks: 1,
         start_delay_ms: 200,
+        // As the simulated cell's graph: a slow lift-off before the (here the world's default,
+        // brisk) path, so the object is carried and the pulls meet a held grip.
+        lift_off_mm: 8.0,
+        lift_off_speed_mm_s: 5.0,
         ..GraspParams::default()
     };
     grasp_params.validate().unwrap();

@@ -335,7 +335,11 @@ impl ForcePolicy {
     /// object with friction's own margin (it stopped it against kinetic friction, which is
     /// below static friction), while a grip that never slid holds it by an unknown margin.
     pub fn path_margin(&mut self, margin: f32) -> Option<Decision> {
-        if !(margin > 1.0) || self.p.law == ForceLaw::Paper || self.last_evidence_ns.is_some() {
+        if margin.is_nan()
+            || margin <= 1.0
+            || self.p.law == ForceLaw::Paper
+            || self.last_evidence_ns.is_some()
+        {
             return None;
         }
         let from = self.grip_n;
@@ -382,7 +386,7 @@ impl ForcePolicy {
                 self.paper_step(DecisionChannel::Tactile, s.beta, s.setpoint_n, s.setpoint_n)
             }
             ForceLaw::Evidence => {
-                if s.flags & SlipState::SLIP == 0 || !(s.beta > 0.0) {
+                if s.flags & SlipState::SLIP == 0 || s.beta.is_nan() || s.beta <= 0.0 {
                     return Step::None;
                 }
                 let decades = (s.beta / self.p.beta_ref).max(1.0).log10();
@@ -642,7 +646,6 @@ mod tests {
     /// One piece of evidence of a random sequence: which channel, how strong, how long after
     /// the one before, and how far the hand got in applying the grip meanwhile.
     fn evidence() -> impl proptest::strategy::Strategy<Value = (bool, f32, u64, f32)> {
-        use proptest::prelude::*;
         (proptest::bool::ANY, 0.0f32..2_000.0, 0u64..400, 0.0f32..1.2)
     }
 

@@ -1125,36 +1125,33 @@ impl GraspMachine {
                 self.transport_moving = false;
             }
         }
-        match input {
-            Input::Arm(a) => {
-                // The lift-off and a putting back move within the segment the arm is on.
-                let own_motion = self.lifting_off || self.putting_back;
-                if a.mode == ArmMode::Moving.code() && (a.segment >= 1 || own_motion) {
-                    self.transport_moving = true;
-                }
-                let arrived = self.transport_moving && a.mode == ArmMode::Done.code();
-                if arrived && self.lifting_off && !self.putting_back {
-                    // Lifted off: on along the path once the grip holds.
-                    self.lifting_off = false;
-                    self.transport_moving = false;
-                    self.awaiting_hold = Some(now_ns);
-                    self.continue_path(origin, now_ns, out);
-                } else if arrived && (a.segment >= 1 || self.putting_back) {
-                    // At the place pose the object rests on the table: relax the grip first;
-                    // the actuator refuses to open a hand that still holds (DESIGN §5).
-                    self.grip_n = 0.0;
-                    out.grip = Some(grip(
-                        GripMode::Force,
-                        CommandCause::Phase,
-                        origin,
-                        0.0,
-                        0.0,
-                        0.0,
-                    ));
-                    self.enter(Phase::Place, origin, now_ns, 0, out);
-                }
+        if let Input::Arm(a) = input {
+            // The lift-off and a putting back move within the segment the arm is on.
+            let own_motion = self.lifting_off || self.putting_back;
+            if a.mode == ArmMode::Moving.code() && (a.segment >= 1 || own_motion) {
+                self.transport_moving = true;
             }
-            _ => {}
+            let arrived = self.transport_moving && a.mode == ArmMode::Done.code();
+            if arrived && self.lifting_off && !self.putting_back {
+                // Lifted off: on along the path once the grip holds.
+                self.lifting_off = false;
+                self.transport_moving = false;
+                self.awaiting_hold = Some(now_ns);
+                self.continue_path(origin, now_ns, out);
+            } else if arrived && (a.segment >= 1 || self.putting_back) {
+                // At the place pose the object rests on the table: relax the grip first;
+                // the actuator refuses to open a hand that still holds (DESIGN §5).
+                self.grip_n = 0.0;
+                out.grip = Some(grip(
+                    GripMode::Force,
+                    CommandCause::Phase,
+                    origin,
+                    0.0,
+                    0.0,
+                    0.0,
+                ));
+                self.enter(Phase::Place, origin, now_ns, 0, out);
+            }
         }
     }
 

@@ -8,7 +8,9 @@ impl Supervisor {
     pub(super) fn grip_decision(&mut self, d: &shm_types::GripDecision, now: u64, wall: u64) {
         use shm_types::{DecisionChannel, DecisionKind};
         let kind = DecisionKind::try_from(d.kind).map_or("unknown", |k| k.name());
-        let channel = DecisionChannel::try_from(d.channel).map_or("unknown", |c| c.name());
+        let channel = DecisionChannel::try_from(d.channel)
+            .map_or("unknown", |c| c.name())
+            .to_lowercase();
         let process = self
             .plan
             .by_id(d.stamp.source)

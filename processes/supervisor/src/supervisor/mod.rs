@@ -353,10 +353,13 @@ impl Supervisor {
         let wall = clock.wall_ns();
         // Origins first, so a hop's end seen in the same batch as its start still matches.
         for o in observations {
-            if let Observation::Message { topic, stamp } = o {
-                self.latencies.remember(*topic, stamp);
-                self.topics[*topic].messages += 1;
-            }
+            let (topic, stamp) = match o {
+                Observation::Message { topic, stamp } => (*topic, stamp),
+                Observation::Grip { topic, decision } => (*topic, &decision.stamp),
+                _ => continue,
+            };
+            self.latencies.remember(topic, stamp);
+            self.topics[topic].messages += 1;
         }
         for o in observations {
             self.observe(o, now, wall);

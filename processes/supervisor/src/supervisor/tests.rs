@@ -502,7 +502,11 @@ fn a_grip_decision_becomes_one_grip_line_naming_the_grasp_the_evidence_and_the_w
     assert_eq!(e.kind, EventKind::Grip);
     assert_eq!(e.process.as_deref(), Some("grasp"));
     assert_eq!(e.at_ns, 900 * MS);
-    assert!(e.detail.contains("pick 3") && e.detail.contains("tactile"), "{}", e.detail);
+    assert!(
+        e.detail.contains("pick 3") && e.detail.contains("tactile"),
+        "{}",
+        e.detail
+    );
     assert!(e.detail.contains("window 4.70–4.20 N"), "{}", e.detail);
     assert_eq!(e.reaction, "object put back");
     // A decision is not a fault.
