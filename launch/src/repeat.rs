@@ -10,7 +10,6 @@ use std::path::Path;
 use anyhow::{Context, Result};
 use grasp::GraspParams;
 use runtime::graph::Graph;
-use world::params::WorldParams;
 
 use crate::job::PickRow;
 use crate::lockstep::{self, CellConfig};
@@ -51,12 +50,7 @@ pub fn median(v: &[f64]) -> f64 {
 
 /// Tallies the runs `(seed, rows)` of `graph` per food, in the order foods first appear.
 pub fn tally(graph: &Graph, runs: &[(u64, Vec<PickRow>)]) -> Result<Vec<FoodTally>> {
-    let world = lockstep::entry(graph, "world")?;
-    let wp: WorldParams = graph.params(world)?;
-    let library = wp.library()?;
-    let sequence = wp
-        .sequence(&library)
-        .map_err(|e| anyhow::anyhow!("{}: {}.{e}", graph.path.display(), world.name))?;
+    let (_, sequence) = crate::virtual_run::sequence(graph)?;
     let gp: GraspParams = graph.params(lockstep::entry(graph, "grasp")?)?;
     let mut out: Vec<FoodTally> = Vec::new();
     for (seed, rows) in runs {

@@ -19,15 +19,21 @@ use world::params::WorldParams;
 use crate::job::{self, PickRow};
 use crate::lockstep::{self, Cell, CellConfig};
 
-/// The picks of one virtual run of `graph` with world seed `seed` (the graph's own when
-/// `None`).
-pub fn picks(graph: &Graph, seed: Option<u64>) -> Result<(u64, Vec<PickRow>)> {
+/// The world entry's params of `graph` and the objects it presents, pick by pick.
+pub fn sequence(graph: &Graph) -> Result<(WorldParams, Vec<(u32, world::ObjectSpec)>)> {
     let world = lockstep::entry(graph, "world")?;
     let wp: WorldParams = graph.params(world)?;
     let library = wp.library()?;
     let sequence = wp
         .sequence(&library)
         .map_err(|e| anyhow::anyhow!("{}: {}.{e}", graph.path.display(), world.name))?;
+    Ok((wp, sequence))
+}
+
+/// The picks of one virtual run of `graph` with world seed `seed` (the graph's own when
+/// `None`).
+pub fn picks(graph: &Graph, seed: Option<u64>) -> Result<(u64, Vec<PickRow>)> {
+    let (wp, sequence) = sequence(graph)?;
     let seed = seed
         .or(wp.seed)
         .unwrap_or(world::WorldConfig::default().seed);

@@ -1014,8 +1014,7 @@ impl GraspMachine {
         let position = self.last_actuator.map_or(0.0, |a| a.position_rad);
         let d = self.policy.stopped(position, self.desired_n);
         out.decision = Some(self.decision(&d, origin));
-        self.grip_n = self.policy.grip_n();
-        self.desired_n = self.grip_n;
+        self.grip_n = self.desired_n;
         out.grip = Some(grip(
             GripMode::Force,
             CommandCause::Phase,

@@ -21,6 +21,11 @@ impl Supervisor {
                 format!("value {:.2} (threshold {:.2})", d.evidence, d.threshold)
             }
             Ok(DecisionChannel::Path) => format!("the path's margin ×{:.2}", d.evidence),
+            // The policy reports a servo that stalled at contact as the largest stiffness.
+            _ if d.stiffness_n_rad >= f32::MAX => format!(
+                "closing stopped at {:.2} N, the servo stalled at contact",
+                d.evidence
+            ),
             _ => format!(
                 "closing stopped at {:.2} N, contact stiffness {:.0} N/rad",
                 d.evidence, d.stiffness_n_rad
