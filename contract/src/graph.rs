@@ -111,6 +111,20 @@ pub struct InputSpec {
     pub topic: Topic,
     /// Messages older than this are rejected and counted.
     pub max_age: Option<Duration>,
+    /// Budget of a re-published state derived from this input (a servo state sent every cycle,
+    /// a held grip): when the process publishes an output that carries an origin it already
+    /// published, the newest message of this input must be at most this old. `None`: measured,
+    /// not budgeted.
+    pub state_age: Option<Duration>,
+    /// The outputs this input can cause (the hops measured from it); `None`: every output.
+    pub feeds: Option<Vec<Topic>>,
+}
+
+impl InputSpec {
+    /// `true` when a message of this input can cause one of `out`.
+    pub fn feeds(&self, out: &Topic) -> bool {
+        self.feeds.as_ref().is_none_or(|f| f.contains(out))
+    }
 }
 
 /// An end-to-end latency budget, from the origin stamp of `from` to the publish time of `to`.
@@ -255,6 +269,8 @@ struct RawProcess {
 struct RawInput {
     service: Spanned<String>,
     max_age: Option<Spanned<String>>,
+    state_age: Option<Spanned<String>>,
+    feeds: Option<Vec<Spanned<String>>>,
 }
 
 #[derive(Deserialize)]
@@ -515,7 +531,41 @@ impl Graph {
                 None => None,
                 Some(a) => Some(cx.duration(a, format!("process[{i}].input[{j}].max_age"))?),
             };
-            inputs.push(InputSpec { topic, max_age });
+            let state_age = match &inp.state_age {
+                None => None,
+                Some(a) => Some(cx.duration(a, format!("process[{i}].input[{j}].state_age"))?),
+            };
+            let feeds = match &inp.feeds {
+                None => None,
+                Some(list) => {
+                    let mut feeds = Vec::with_capacity(list.len());
+                    for (k, f) in list.iter().enumerate() {
+                        let key = format!("process[{i}].input[{j}].feeds[{k}]");
+                        let t = cx.topic(f, key.clone())?;
+                        if !outputs.contains(&t) {
+                            let names: Vec<&str> = outputs.iter().map(|o| o.name).collect();
+                            return Err(cx.err(
+                                Some(f.span()),
+                                key,
+                                format!(
+                                    "\"{}\" is not an output of process \"{}\"; its outputs are: {}",
+                                    t.name,
+                                    rp.name.get_ref(),
+                                    names.join(", ")
+                                ),
+                            ));
+                        }
+                        feeds.push(t);
+                    }
+                    Some(feeds)
+                }
+            };
+            inputs.push(InputSpec {
+                topic,
+                max_age,
+                state_age,
+                feeds,
+            });
         }
         let release = match (&rp.period, &rp.trigger) {
             (Some(_), Some(t)) => {
@@ -771,6 +821,30 @@ on_miss = "warn"
         assert_eq!(e.key, "producer.params.count");
         assert_eq!(e.line, 14, "{e}");
         assert!(e.message.contains("expected u32"), "{e}");
+    }
+
+    #[test]
+    fn an_input_names_the_outputs_it_feeds_and_its_state_budget() {
+        let src = GOOD.replace(
+            "max_age = \"50 ms\"\n",
+            "max_age = \"50 ms\"\nstate_age = \"25 ms\"\nfeeds = [\"smoke/pong\"]\n",
+        );
+        let g = parse(&src).unwrap();
+        let i = &g.processes[1].inputs[0];
+        assert_eq!(i.state_age, Some(Duration::from_millis(25)));
+        assert_eq!(i.feeds, Some(vec![service::SMOKE_PONG]));
+        assert!(i.feeds(&service::SMOKE_PONG) && !i.feeds(&service::SMOKE_PING));
+        // Without `feeds`, an input feeds every output.
+        assert!(parse(GOOD).unwrap().processes[1].inputs[0].feeds(&service::SMOKE_PING));
+
+        // A topic that is not one of the process's outputs is refused, naming them.
+        let bad = GOOD.replace(
+            "max_age = \"50 ms\"\n",
+            "max_age = \"50 ms\"\nfeeds = [\"smoke/ping\"]\n",
+        );
+        let e = parse(&bad).unwrap_err();
+        assert_eq!(e.key, "process[1].input[0].feeds[0]");
+        assert!(e.message.contains("its outputs are: smoke/pong"), "{e}");
     }
 
     #[test]

@@ -316,6 +316,14 @@ impl Model {
                 ms(v.latency_ns),
                 ms(v.budget_ns)
             ),
+            Ok(ViolationKind::StateAge) => format!(
+                "state re-published from an old input, {}: {:.2} ms > {:.2} ms",
+                plan.hops
+                    .get(v.subject as usize)
+                    .map_or("?", |h| h.name.as_str()),
+                ms(v.latency_ns),
+                ms(v.budget_ns)
+            ),
             Ok(ViolationKind::Deadline) => format!("{} missed its deadline", process(v.subject)),
             Ok(ViolationKind::Liveness) => format!("{} stopped beating", process(v.subject)),
             Err(_) => format!("violation of unknown kind {}", v.kind),

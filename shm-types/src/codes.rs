@@ -304,6 +304,9 @@ code_enum! {
         Deadline = 3,
         /// A process stopped sending heartbeats.
         Liveness = 4,
+        /// A re-published state (sent every cycle, a held grip) was derived from an input
+        /// older than that input's `state_age`; `subject` is the hop's index.
+        StateAge = 5,
     }
 }
 

@@ -6,7 +6,8 @@
 //! it then runs fast. Release times of the periodic loop are fixed in advance
 //! (`start + k·period`), never "period after the last wake", so lateness cannot hide in drift.
 //! Releases skipped entirely (the process was stopped or starved for longer than a period) are
-//! counted as misses too.
+//! taken over by the next step; each is a miss when its own deadline has passed by the time that
+//! step completes (with the default deadline of one period, always).
 //!
 //! **Fault injection** (tests and fault drills only, off unless asked for): with
 //! `DEFTGRIP_FAULT_SPIKE_MS=<ms>` in a process's environment, each SIGUSR1 makes the next step
@@ -67,11 +68,13 @@ impl Tick {
 pub struct LoopStats {
     /// Steps run.
     pub loop_count: u64,
-    /// Steps that completed after `release + deadline`, plus releases skipped.
+    /// Steps that completed after `release + deadline`, plus skipped releases whose own
+    /// deadline had passed when the step that took them over completed.
     pub deadline_misses: u64,
     /// Releases skipped because the loop was more than a period late.
     pub skipped: u64,
-    /// Release lateness, nanoseconds.
+    /// Release lateness, nanoseconds: from the earliest release a step covers (the first one
+    /// skipped, when the loop was more than a period late) to the step's start.
     pub lateness: Histogram<u64>,
     /// Execution time of the step, nanoseconds.
     pub execution: Histogram<u64>,
@@ -93,9 +96,32 @@ impl LoopStats {
     }
 
     fn record(&mut self, release_ns: u64, start_ns: u64, end_ns: u64, deadline_ns: u64) {
+        self.record_covering(release_ns, 0, 0, start_ns, end_ns, deadline_ns);
+    }
+
+    /// Records a step that ran for the release at `release_ns` and took over the `skipped`
+    /// releases before it (`period_ns` apart), which never ran on their own. Each skipped
+    /// release is a miss when its own deadline has passed at `end_ns`: with a deadline of one
+    /// period (the default) every skipped release is one; a process that only needs its work
+    /// done within a longer deadline (a simulator catching up on elapsed time) misses only
+    /// when the step that covers a release completes after that release's deadline.
+    fn record_covering(
+        &mut self,
+        release_ns: u64,
+        skipped: u64,
+        period_ns: u64,
+        start_ns: u64,
+        end_ns: u64,
+        deadline_ns: u64,
+    ) {
         self.loop_count += 1;
+        let earliest = release_ns.saturating_sub(skipped * period_ns);
+        for j in 1..=skipped {
+            let r = release_ns.saturating_sub(j * period_ns);
+            self.deadline_misses += u64::from(end_ns > r.saturating_add(deadline_ns));
+        }
         self.lateness
-            .saturating_record(start_ns.saturating_sub(release_ns).max(1));
+            .saturating_record(start_ns.saturating_sub(earliest).max(1));
         self.execution
             .saturating_record(end_ns.saturating_sub(start_ns).max(1));
         if end_ns > release_ns.saturating_add(deadline_ns) {
@@ -285,7 +311,6 @@ pub fn run_periodic(
         }
         let (index, release_ns, skipped) = schedule.take(now);
         stats.skipped += skipped;
-        stats.deadline_misses += skipped;
         let tick = Tick {
             index,
             release_ns,
@@ -295,7 +320,14 @@ pub fn run_periodic(
         };
         inject_pending_spike();
         let flow = step(tick, stats);
-        stats.record(release_ns, now, monotonic_ns(), deadline_ns);
+        stats.record_covering(
+            release_ns,
+            skipped,
+            period.as_nanos() as u64,
+            now,
+            monotonic_ns(),
+            deadline_ns,
+        );
         if flow == Flow::Stop {
             return Ok(Exit::Done);
         }
@@ -421,5 +453,39 @@ mod tests {
         stats.record(10 * MS, 10 * MS, 14 * MS, 5 * MS);
         assert_eq!(stats.deadline_misses, 1);
         assert_eq!(stats.loop_count, 2);
+    }
+
+    #[test]
+    fn skipped_releases_are_misses_only_past_their_own_deadline() {
+        // Period 1 ms, deadline 1 ms: woken at 3.2 ms for the release due at 1 ms, the loop
+        // takes the one at 3 ms over those at 1 and 2 ms: those two are missed, the one at
+        // 3 ms completes within its own deadline.
+        let mut stats = LoopStats::new();
+        stats.record_covering(3 * MS, 2, MS, 3 * MS + MS / 5, 3 * MS + MS / 2, MS);
+        assert_eq!(stats.deadline_misses, 2);
+        // The lateness counts from the earliest release covered: 2.2 ms, not 0.2 ms.
+        assert!(
+            stats.lateness.max() >= 2_190_000,
+            "{}",
+            stats.lateness.max()
+        );
+
+        // Period 1 ms, deadline 10 ms: the same late wake-up finishes the work of the releases
+        // at 1 and 2 ms well within their deadlines.
+        let mut stats = LoopStats::new();
+        stats.record_covering(3 * MS, 2, MS, 3 * MS + MS / 5, 3 * MS + MS / 2, 10 * MS);
+        assert_eq!(stats.deadline_misses, 0);
+        // Period 5 ms, deadline 10 ms, woken at 15.2 ms for the release due at 5 ms: that one
+        // (deadline 15 ms) is missed, the one at 10 ms (deadline 20 ms) and the one at 15 ms
+        // the step runs for are not.
+        stats.record_covering(
+            15 * MS,
+            2,
+            5 * MS,
+            15 * MS + MS / 5,
+            15 * MS + MS / 2,
+            10 * MS,
+        );
+        assert_eq!(stats.deadline_misses, 1);
     }
 }

@@ -2,6 +2,12 @@
 //! derives from and its own `publish_ns`, so a hop `A → P → B` lasts `B.publish − A.publish` for
 //! the A and B messages with the same origin, and a chain `from → to` lasts
 //! `to.publish − origin` for a `to` message whose origin was seen on `from`.
+//!
+//! Only the *first* `B` that `P` publishes with an origin is `P`'s reaction to `A`. A state that
+//! `P` re-publishes every cycle (a servo's state, a held grip) keeps the origin of the command it
+//! follows for as long as that command stands, so its later messages say nothing about how fast
+//! `P` reacted; for them what matters is how old `P`'s newest input was when it published: the
+//! *state age* `B.publish − newest A.publish`, against the input's own `state_age` budget.
 
 use std::collections::VecDeque;
 
@@ -113,6 +119,18 @@ impl OriginRing {
         self.entries.push_back((origin_ns, publish_ns, source));
     }
 
+    /// `true` when `source` published a message with this origin before `t_ns`.
+    pub fn published_before(&self, source: u32, origin_ns: u64, t_ns: u64) -> bool {
+        self.entries
+            .iter()
+            .any(|e| e.0 == origin_ns && e.2 == source && e.1 < t_ns)
+    }
+
+    /// Publish time of the newest remembered message published at or before `t_ns`.
+    pub fn newest_at(&self, t_ns: u64) -> Option<u64> {
+        self.entries.iter().rev().map(|e| e.1).find(|&p| p <= t_ns)
+    }
+
     /// Publish time of the earliest remembered message with this origin.
     pub fn publish_of(&self, origin_ns: u64) -> Option<u64> {
         self.entries
@@ -139,15 +157,18 @@ pub struct Measured {
 /// What a latency spans.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Span {
-    /// `from → process → to`, budget = the process's deadline.
+    /// `from → process → to`, the process's reaction, budget = [`Plan::hop_budget_ns`].
     Hop,
+    /// The age of the newest `from` message when the hop's process re-published a state on
+    /// `to`; budget = the input's `state_age`. The index is the hop's.
+    State,
     /// An end-to-end chain of the graph file, with its budget.
     Chain,
 }
 
 /// The one hop and chain matcher: the supervisor, `deftgrip run`'s observer and `deftgrip top`
 /// measure with it. A hop `from → process → to` lasts from the publication of the `from`
-/// message to that of the `to` message with the same origin published by the hop's process
+/// message to that of the first `to` message with the same origin published by the hop's process
 /// (the start must precede the end: in a loop ping → echo → ping the later message of the same
 /// origin is not the cause of the earlier one); a chain lasts from the origin to the `to`
 /// message, for an origin seen on the chain's `from`.
@@ -155,12 +176,21 @@ pub enum Span {
 pub struct Latencies {
     plan: Plan,
     rings: Vec<OriginRing>,
+    /// Per topic, the last few distinct `(source, origin)` measured on it, newest last: a
+    /// message whose pair is among them is a re-published state.
+    published: Vec<VecDeque<(u32, u64)>>,
+    /// Per topic, `true` when a hop or a chain ends on it.
+    ends: Vec<bool>,
     hops: Vec<Latency>,
+    states: Vec<Latency>,
     chains: Vec<Latency>,
 }
 
+/// Distinct origins remembered per topic to tell a re-published state from a new message.
+const PUBLISHED: usize = 8;
+
 impl Latencies {
-    /// Empty histograms for `plan`'s hops (budget = the process's deadline) and chains,
+    /// Empty histograms for `plan`'s hops (budget = [`Plan::hop_budget_ns`]) and chains,
     /// remembering the last `ring` messages of each topic to match origins.
     pub fn new(plan: &Plan, ring: usize) -> Self {
         Latencies {
@@ -168,6 +198,17 @@ impl Latencies {
                 .hops
                 .iter()
                 .map(|h| Latency::new(plan.hop_budget_ns(h)))
+                .collect(),
+            states: plan
+                .hops
+                .iter()
+                .map(|h| Latency::new(h.state_budget_ns))
+                .collect(),
+            published: vec![VecDeque::with_capacity(PUBLISHED); plan.topics.len()],
+            ends: (0..plan.topics.len())
+                .map(|t| {
+                    plan.hops.iter().any(|h| h.to == t) || plan.chains.iter().any(|c| c.to == t)
+                })
                 .collect(),
             chains: plan
                 .chains
@@ -192,33 +233,58 @@ impl Latencies {
         }
     }
 
-    /// Records the latencies a message of `topic` ends into `out`: a hop when its publisher is
-    /// the hop's process and the hop's input carried the same origin earlier; a chain when its
-    /// origin was seen on the chain's start.
+    /// Records the latencies a message of `topic` ends into `out`: when its publisher is a
+    /// hop's process, the hop's reaction (the first message with this origin from that
+    /// process, whose input carried the origin earlier) or else the age of the hop's newest
+    /// input (a re-published state derived from that input); a chain when its origin was seen
+    /// on the chain's start.
     pub fn measure(&mut self, topic: usize, stamp: &Stamp, out: &mut Vec<Measured>) {
-        if topic >= self.rings.len() {
+        if !self.ends.get(topic).copied().unwrap_or(false) {
             return;
+        }
+        let key = (stamp.source, stamp.origin_ns);
+        // Consecutive re-publications hit the short list; an origin that comes back after
+        // others (a held command sent again) is found in the topic's ring.
+        let seen = &mut self.published[topic];
+        let republished = seen.contains(&key)
+            || self.rings[topic].published_before(stamp.source, stamp.origin_ns, stamp.publish_ns);
+        if !seen.contains(&key) {
+            if seen.len() == PUBLISHED {
+                seen.pop_front();
+            }
+            seen.push_back(key);
         }
         for (h, hop) in self.plan.hops.iter().enumerate() {
             if hop.to != topic || hop.process != stamp.source {
                 continue;
             }
-            if let Some(start) = self.rings[hop.from]
+            let from = &self.rings[hop.from];
+            let Some(start) = from
                 .publish_of(stamp.origin_ns)
                 .filter(|&s| s <= stamp.publish_ns)
-            {
-                let latency_ns = stamp.publish_ns - start;
-                let miss = self.hops[h].record(latency_ns);
-                out.push(Measured {
-                    kind: Span::Hop,
-                    index: h,
-                    latency_ns,
-                    miss,
-                });
-            }
+            else {
+                continue;
+            };
+            let (kind, latency_ns, histogram) = if republished {
+                let newest = from.newest_at(stamp.publish_ns).unwrap_or(start);
+                (Span::State, stamp.publish_ns - newest, &mut self.states[h])
+            } else {
+                (Span::Hop, stamp.publish_ns - start, &mut self.hops[h])
+            };
+            let miss = histogram.record(latency_ns);
+            out.push(Measured {
+                kind,
+                index: h,
+                latency_ns,
+                miss,
+            });
         }
+        // A re-published state does not end a chain again: its first publication did.
         for (c, chain) in self.plan.chains.iter().enumerate() {
-            if chain.to != topic || self.rings[chain.from].publish_of(stamp.origin_ns).is_none() {
+            if republished
+                || chain.to != topic
+                || self.rings[chain.from].publish_of(stamp.origin_ns).is_none()
+            {
                 continue;
             }
             let latency_ns = stamp.publish_ns.saturating_sub(stamp.origin_ns);
@@ -241,9 +307,14 @@ impl Latencies {
         out
     }
 
-    /// The histogram of hop `i` of the plan.
+    /// The histogram of hop `i` of the plan (its reactions).
     pub fn hop(&self, i: usize) -> &Latency {
         &self.hops[i]
+    }
+
+    /// The state ages of hop `i` of the plan (its re-published states).
+    pub fn state(&self, i: usize) -> &Latency {
+        &self.states[i]
     }
 
     /// Percentiles of every hop, in plan order.
@@ -252,6 +323,17 @@ impl Latencies {
             .hops
             .iter()
             .zip(&self.hops)
+            .map(|(h, l)| l.percentiles(&h.name))
+            .collect()
+    }
+
+    /// State-age percentiles of every hop that re-published a state, in plan order.
+    pub fn states(&self) -> Vec<Percentiles> {
+        self.plan
+            .hops
+            .iter()
+            .zip(&self.states)
+            .filter(|(_, l)| l.count() > 0)
             .map(|(h, l)| l.percentiles(&h.name))
             .collect()
     }
@@ -285,6 +367,87 @@ mod tests {
         assert!((p.p50_us - 500.0).abs() <= 2.0, "{p:?}");
         assert!((p.max_us - 8_000.0).abs() <= 8.0, "{p:?}");
         assert_eq!(p.budget_us, Some(5_000.0));
+    }
+
+    /// A servo: `drive` (periodic driver) → `servo` → `state`, the servo re-publishing its
+    /// state every cycle with the stamp of the drive it follows.
+    fn servo_plan() -> Plan {
+        let src = r#"
+[graph]
+name = "servo"
+prefix = "servo"
+
+[[process]]
+name = "driver"
+kind = "smoke-producer"
+period = "10 ms"
+outputs = ["smoke/ping"]
+
+[[process]]
+name = "servo"
+kind = "smoke-consumer"
+period = "1 ms"
+deadline = "2 ms"
+outputs = ["smoke/pong"]
+[[process.input]]
+service = "smoke/ping"
+state_age = "15 ms"
+"#;
+        let g = runtime::graph::Graph::parse(std::path::Path::new("s.toml"), src, None, 2).unwrap();
+        Plan::new(&g).unwrap()
+    }
+
+    fn stamp(source: u32, origin_ns: u64, publish_ns: u64) -> Stamp {
+        Stamp {
+            source,
+            origin_ns,
+            publish_ns,
+            ..Stamp::default()
+        }
+    }
+
+    #[test]
+    fn a_reaction_is_the_first_message_of_an_origin_and_the_rest_are_state_ages() {
+        const MS: u64 = 1_000_000;
+        let plan = servo_plan();
+        let (ping, pong) = (0, 1);
+        let mut l = Latencies::new(&plan, 64);
+        // The drive of origin 100 at 100 ms; the servo reacts 1.5 ms later.
+        l.observe(ping, &stamp(0, 100 * MS, 100 * MS));
+        let m = l.observe(pong, &stamp(1, 100 * MS, 101 * MS + MS / 2));
+        assert_eq!(
+            (m[0].kind, m[0].latency_ns, m[0].miss),
+            (Span::Hop, 3 * MS / 2, false)
+        );
+        // Then it re-publishes that state every ms: 8.5 ms after the reaction it is a state
+        // 10 ms after the newest drive, not a 10 ms reaction (that would miss 1 ms + 2 ms).
+        let m = l.observe(pong, &stamp(1, 100 * MS, 110 * MS));
+        assert_eq!(
+            (m[0].kind, m[0].latency_ns, m[0].miss),
+            (Span::State, 10 * MS, false)
+        );
+        // The driver re-sends the same command (same origin) at 110 ms: the state's age counts
+        // from that newest drive.
+        l.observe(ping, &stamp(0, 100 * MS, 110 * MS + MS / 2));
+        let m = l.observe(pong, &stamp(1, 100 * MS, 112 * MS));
+        assert_eq!((m[0].kind, m[0].latency_ns), (Span::State, 3 * MS / 2));
+        // The driver goes quiet: 20 ms after its last drive the state breaks its state_age.
+        let m = l.observe(pong, &stamp(1, 100 * MS, 130 * MS + MS / 2));
+        assert_eq!((m[0].kind, m[0].miss), (Span::State, true));
+        // A late reaction to a new origin is a hop miss (budget 1 ms period + 2 ms deadline).
+        l.observe(ping, &stamp(0, 200 * MS, 200 * MS));
+        let m = l.observe(pong, &stamp(1, 200 * MS, 204 * MS));
+        assert_eq!((m[0].kind, m[0].miss), (Span::Hop, true));
+        // An old origin that comes back after many others is still a re-publication.
+        for k in 0..20u64 {
+            l.observe(ping, &stamp(0, (300 + k) * MS, (300 + k) * MS));
+            l.observe(pong, &stamp(1, (300 + k) * MS, (300 + k) * MS + MS / 10));
+        }
+        l.observe(ping, &stamp(0, 200 * MS, 330 * MS));
+        let m = l.observe(pong, &stamp(1, 200 * MS, 331 * MS));
+        assert_eq!((m[0].kind, m[0].latency_ns), (Span::State, MS));
+        assert_eq!(l.hop(0).count(), 22);
+        assert_eq!(l.state(0).count(), 4);
     }
 
     #[test]

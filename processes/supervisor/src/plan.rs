@@ -37,6 +37,8 @@ pub struct ProcessPlan {
     pub priority: Option<i32>,
     /// Deadline after each release, nanoseconds.
     pub deadline_ns: Option<u64>,
+    /// Period of a periodic process, nanoseconds.
+    pub period_ns: Option<u64>,
 }
 
 /// One hop: `from` read by `process`, which publishes `to` carrying the same origin stamp.
@@ -50,6 +52,9 @@ pub struct HopPlan {
     pub process: u32,
     /// Output topic (index into [`Plan::topics`]).
     pub to: usize,
+    /// Budget of the age of the newest `from` message when `process` re-publishes a state
+    /// on `to` (the input's `state_age`), nanoseconds.
+    pub state_budget_ns: Option<u64>,
 }
 
 /// One end-to-end budget.
@@ -193,6 +198,10 @@ impl Plan {
                 cpu: p.cpu,
                 priority: p.priority,
                 deadline_ns: deadline_of(p),
+                period_ns: match p.release {
+                    Release::Periodic(d) => Some(d.as_nanos() as u64),
+                    _ => None,
+                },
             });
         }
         let (supervisor_id, supervisor_name) =
@@ -217,13 +226,14 @@ impl Plan {
         let mut hops = Vec::new();
         for (i, p) in graph.processes.iter().enumerate() {
             for input in &p.inputs {
-                for out in &p.outputs {
+                for out in p.outputs.iter().filter(|o| input.feeds(o)) {
                     if let (Some(from), Some(to)) = (index(&input.topic), index(out)) {
                         hops.push(HopPlan {
                             name: format!("{} → {} → {}", input.topic.name, p.name, out.name),
                             from,
                             process: i as u32,
                             to,
+                            state_budget_ns: input.state_age.map(|d| d.as_nanos() as u64),
                         });
                     }
                 }
@@ -276,10 +286,12 @@ impl Plan {
         self.processes.iter().position(|p| p.id == id)
     }
 
-    /// Budget of a hop: the deadline of the process it passes through, if it has one.
+    /// Budget of a hop: the deadline of the process it passes through, if it has one, plus
+    /// its period when it is periodic: a periodic process takes an input at its next release,
+    /// so its reaction includes up to one period of waiting for it.
     pub fn hop_budget_ns(&self, hop: &HopPlan) -> Option<u64> {
-        self.by_id(hop.process)
-            .and_then(|i| self.processes[i].deadline_ns)
+        let p = &self.processes[self.by_id(hop.process)?];
+        p.deadline_ns.map(|d| d + p.period_ns.unwrap_or(0))
     }
 
     /// Index of the process called `name`.

@@ -85,8 +85,11 @@ pub struct Summary {
     pub exit_code: Option<i32>,
     /// Processes.
     pub processes: Vec<ProcessReport>,
-    /// Hops, budget = the process's deadline.
+    /// Hops (a process's reactions), budget = the process's deadline, plus its period when it is periodic.
     pub hops: Vec<Percentiles>,
+    /// Ages of the newest input when a process re-published a state, per hop that did;
+    /// budget = the input's `state_age`.
+    pub states: Vec<Percentiles>,
     /// Chains, budget from the graph.
     pub chains: Vec<Percentiles>,
     /// Topics.
@@ -200,13 +203,17 @@ impl Summary {
                 rejected_words(&rejected)
             );
         }
-        for (title, rows) in [("Hops", &self.hops), ("Chains", &self.chains)] {
+        // Hops that never carried an origin are in summary.json, not in the table.
+        for (title, head, rows) in [
+            ("Hops", "hop (first message of an origin)", &self.hops),
+            ("State ages", "state re-published from", &self.states),
+            ("Chains", "chain", &self.chains),
+        ] {
             let _ = writeln!(
                 s,
-                "\n## {title}\n\n| {} | n | p50 µs | p99 µs | p99.9 µs | max µs | budget µs | misses |\n|---|---|---|---|---|---|---|---|",
-                title.to_lowercase().trim_end_matches('s')
+                "\n## {title}\n\n| {head} | n | p50 µs | p99 µs | p99.9 µs | max µs | budget µs | misses |\n|---|---|---|---|---|---|---|---|",
             );
-            for r in rows {
+            for r in rows.iter().filter(|r| r.count > 0) {
                 let _ = writeln!(
                     s,
                     "| {} | {} | {:.1} | {:.1} | {:.1} | {:.1} | {} | {} |",

@@ -13,6 +13,7 @@ impl Supervisor {
             }
             match m.kind {
                 Span::Hop => self.hop_miss(m, stamp),
+                Span::State => self.state_miss(m, stamp),
                 Span::Chain => self.chain_miss(m, stamp, now, wall),
             }
         }
@@ -20,14 +21,26 @@ impl Supervisor {
     }
 
     pub(super) fn hop_miss(&mut self, m: &Measured, stamp: &Stamp) {
-        let hop = &self.plan.hops[m.index];
-        let budget = self.plan.processes[self.plan.by_id(hop.process).unwrap_or(0)]
-            .deadline_ns
+        let budget = self
+            .plan
+            .hop_budget_ns(&self.plan.hops[m.index])
             .unwrap_or(0);
         self.violation(BudgetViolation {
             stamp: Stamp::captured_at(stamp.origin_ns),
             subject: m.index as u32,
             kind: ViolationKind::Hop.code(),
+            latency_ns: m.latency_ns,
+            budget_ns: budget,
+            cause_seq: stamp.seq,
+        });
+    }
+
+    pub(super) fn state_miss(&mut self, m: &Measured, stamp: &Stamp) {
+        let budget = self.plan.hops[m.index].state_budget_ns.unwrap_or(0);
+        self.violation(BudgetViolation {
+            stamp: Stamp::captured_at(stamp.origin_ns),
+            subject: m.index as u32,
+            kind: ViolationKind::StateAge.code(),
             latency_ns: m.latency_ns,
             budget_ns: budget,
             cause_seq: stamp.seq,

@@ -135,6 +135,7 @@ impl Supervisor {
             exit_code: self.done(),
             processes,
             hops: self.latencies.hops(),
+            states: self.latencies.states(),
             chains: self.latencies.chains(),
             topics: self
                 .plan
