@@ -115,6 +115,18 @@ pub struct Observer {
     taps: Vec<(usize, Box<dyn StampSource>)>,
     latencies: Latencies,
     last_truth: Option<WorldTruth>,
+    progress: Vec<Progress>,
+    /// Picks the job makes (the grasp's `picks`), for `pick 3/12`.
+    picks: Option<usize>,
+}
+
+/// A line for the console of `deftgrip run` as the job goes on.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Progress {
+    /// The current pick entered a phase: `pick 3/12 spring_roll_a: transport`.
+    Phase(String),
+    /// A pick ended; its outcome judged from the world's ground truth.
+    Done(String),
 }
 
 /// One time series: seconds since the observer started, and the values.
@@ -210,6 +222,16 @@ impl std::fmt::Debug for Observer {
 struct WorldLibrary {
     #[serde(default)]
     objects_file: Option<PathBuf>,
+}
+
+/// The picks the job makes: the grasp's `picks` param, when it has one.
+pub fn pick_count(graph: &Graph) -> Option<usize> {
+    #[derive(Deserialize)]
+    struct Picks {
+        picks: Option<usize>,
+    }
+    let grasp = graph.processes.iter().find(|p| p.kind == "grasp")?;
+    graph.params::<Picks>(grasp).ok()?.picks
 }
 
 /// Names of the objects of the graph's world library, by the index `WorldTruth::object_id`
@@ -311,7 +333,27 @@ impl Observer {
             taps,
             latencies,
             last_truth: None,
+            progress: Vec::new(),
+            picks: pick_count(graph),
         })
+    }
+
+    /// The console lines since the last call, oldest first.
+    pub fn take_progress(&mut self) -> Vec<Progress> {
+        std::mem::take(&mut self.progress)
+    }
+
+    fn pick_label(&self, object_id: u32) -> String {
+        let name = self
+            .names
+            .get(object_id as usize)
+            .cloned()
+            .unwrap_or_else(|| format!("object {object_id}"));
+        let k = self.rows.len() + 1;
+        match self.picks {
+            Some(n) => format!("pick {k}/{n} {name}"),
+            None => format!("pick {k} {name}"),
+        }
     }
 
     fn t(&self, ns: u64) -> f64 {
@@ -470,10 +512,23 @@ impl Observer {
             }
             Phase::Idle | Phase::Failed => {
                 if let Some(open) = self.open.take() {
+                    let label = self.pick_label(open.object_id);
                     self.close(&open, from, p.stamp.publish_ns);
+                    if let Some(row) = self.rows.last() {
+                        self.progress
+                            .push(Progress::Done(format!("{label}: {}", outcome_words(row))));
+                    }
                 }
+                return;
             }
             _ => {}
+        }
+        if let Some(open) = &self.open {
+            let label = self.pick_label(open.object_id);
+            self.progress.push(Progress::Phase(format!(
+                "{label}: {}",
+                to.name().to_lowercase()
+            )));
         }
     }
 
@@ -536,6 +591,30 @@ impl Observer {
     pub fn markdown(&self, graph: &Graph) -> String {
         markdown(&graph.name, &self.rows)
     }
+}
+
+/// A pick's outcome in words for the console: `placed, peak 2.66 N, 3 slips corrected`.
+pub fn outcome_words(row: &PickRow) -> String {
+    let what = if row.unholdable {
+        "not holdable (put back)".to_string()
+    } else if row.damaged && row.success {
+        "placed but DAMAGED".to_string()
+    } else if row.damaged {
+        "DAMAGED".to_string()
+    } else if row.dropped {
+        "DROPPED".to_string()
+    } else if row.success {
+        "placed".to_string()
+    } else {
+        format!("not placed (ended in {})", row.outcome.to_lowercase())
+    };
+    format!(
+        "{what}, peak {:.2} N, {} slip{} corrected, {:.1} s",
+        row.peak_force_n,
+        row.slips_corrected,
+        if row.slips_corrected == 1 { "" } else { "s" },
+        row.duration_s
+    )
 }
 
 /// The pick table of a run, as markdown: the same for the realtime and the virtual executor.

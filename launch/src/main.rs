@@ -1,5 +1,6 @@
 //! The `deftgrip` command line: `run`, `check`, and the commands later parts add.
 
+use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
@@ -415,6 +416,7 @@ fn run(
             graph.path.clone().into_os_string(),
             "--run-dir".into(),
             dir.clone().into_os_string(),
+            "--quiet-summary".into(),
         ];
         let pid =
             children.spawn_binary("supervisor", "deftgrip-supervisor", &args, &graph.prefix)?;
@@ -431,7 +433,9 @@ fn run(
     }
     let started = Instant::now();
     let mut report = smoke_report::Report::default();
-    let mut events = console::Condensed::new(Duration::from_secs(10));
+    let mut console =
+        console::Console::new(std::io::stderr().is_terminal(), Duration::from_secs(10));
+    let mut summary = None;
     let mut failures = Vec::new();
     while !children.is_empty() {
         if started.elapsed() > timeout {
@@ -443,13 +447,14 @@ fn run(
         }
         if let Some(line) = children.next_line(Duration::from_millis(20)) {
             if supervised {
-                supervisor_line(&line, &mut events, started.elapsed());
+                supervisor_line(&line, &mut console, &mut summary, started.elapsed());
             } else {
                 report.take(&line);
             }
         }
         if let Some(o) = observer.as_mut() {
             o.poll()?;
+            show_progress(o, &mut console);
         }
         for (name, code) in children.reap() {
             match code {
@@ -460,26 +465,33 @@ fn run(
     }
     for line in children.lines() {
         if supervised {
-            supervisor_line(&line, &mut events, started.elapsed());
+            supervisor_line(&line, &mut console, &mut summary, started.elapsed());
         } else {
             report.take(&line);
         }
     }
-    for line in events.finish() {
+    if let Some(o) = observer.as_mut() {
+        o.poll()?;
+        show_progress(o, &mut console);
+    }
+    for line in console.finish() {
         eprintln!("{line}");
+    }
+    if let Some(s) = &summary {
+        println!("\n{}", short_summary(s, &dir));
     }
     if !supervised {
         report.print(&graph, started.elapsed());
     }
     if let Some(o) = observer.as_mut() {
-        o.poll()?;
         let written = o.write(&dir, &graph)?;
         println!();
         print!("{}", o.markdown(&graph));
-        println!("run folder: {}", dir.display());
-        for w in written {
-            println!("  {}", w.display());
-        }
+        let names: Vec<String> = written
+            .iter()
+            .filter_map(|w| w.file_name().map(|n| n.to_string_lossy().into_owned()))
+            .collect();
+        println!("run folder: {} ({})", dir.display(), names.join(", "));
     }
     // Every process of the graph has exited and the observer is done: iceoryx2 keeps the
     // prefix's node counter after the last node, so the run removes what is left of its graph.
@@ -491,35 +503,86 @@ fn run(
     Ok(ExitCode::SUCCESS)
 }
 
-/// Shows a supervisor line: events condensed (one line each, a repeated one counted rather than
-/// shown again: `events.jsonl` keeps them all), the summary as it is, the JSON summary not.
-fn supervisor_line(line: &runtime::spawn::Line, events: &mut console::Condensed, at: Duration) {
+/// Prints the observer's progress lines.
+fn show_progress(o: &mut job::Observer, console: &mut console::Console) {
+    for p in o.take_progress() {
+        let text = match p {
+            job::Progress::Phase(t) => console.phase(&t),
+            job::Progress::Done(t) => console.pick(&t),
+        };
+        eprint!("{text}");
+    }
+}
+
+/// Shows a supervisor line: events folded by the console (`events.jsonl` keeps them all), the
+/// summary kept for the short one at the end, the start line left out (the run says it).
+fn supervisor_line(
+    line: &runtime::spawn::Line,
+    console: &mut console::Console,
+    summary: &mut Option<serde_json::Value>,
+    at: Duration,
+) {
     let text = line.text.as_str();
-    if text.starts_with("SUMMARY ") || text.starts_with("RUN_DIR ") {
+    if text.starts_with("RUN_DIR ") || text.starts_with("START ") {
         return;
     }
-    if let Some(json) = text.strip_prefix("EVENT ") {
-        match serde_json::from_str::<serde_json::Value>(json) {
-            Ok(v) => {
-                let field = |k: &str| v.get(k).and_then(|x| x.as_str()).unwrap_or("").to_string();
-                let text = format!(
-                    "[event] {} {}: {} {}",
-                    field("kind"),
-                    field("process"),
-                    field("what"),
-                    field("reaction")
-                );
-                if let Some(shown) = events.line(&text, at) {
-                    eprintln!("{shown}");
-                }
-            }
-            Err(_) => eprintln!("[event] {json}"),
+    if let Some(json) = text.strip_prefix("SUMMARY ") {
+        *summary = serde_json::from_str(json).ok();
+        return;
+    }
+    let shown = if let Some(json) = text.strip_prefix("EVENT ") {
+        match serde_json::from_str::<console::EventFields>(json) {
+            Ok(e) => console.event(&e, at),
+            Err(_) => console.line(&format!("[event] {json}")),
         }
     } else if line.stderr {
-        eprintln!("[supervisor] {text}");
+        console.line(&format!("[supervisor] {text}"))
     } else {
-        println!("{text}");
-    }
+        console.line(text)
+    };
+    eprint!("{shown}");
+}
+
+/// The supervisor's summary in three lines; summary.md in the run folder has its tables.
+fn short_summary(s: &serde_json::Value, dir: &Path) -> String {
+    let n = |k: &str| s.get(k).and_then(serde_json::Value::as_u64).unwrap_or(0);
+    let degraded: Vec<&str> = s
+        .get("degraded")
+        .and_then(|d| d.as_array())
+        .map(|d| d.iter().filter_map(|x| x.as_str()).collect())
+        .unwrap_or_default();
+    let misses: u64 = s
+        .get("processes")
+        .and_then(|p| p.as_array())
+        .map_or(0, |p| {
+            p.iter()
+                .filter_map(|p| p.get("deadline_misses").and_then(serde_json::Value::as_u64))
+                .sum()
+        });
+    format!(
+        "supervisor: ran {:.1} s, {}; restarts {}, budget violations {} (deadline misses {}), safe-state orders {}{}, degraded: {}\n  processes, hops, state ages and chains: {}",
+        s.get("duration_s")
+            .and_then(serde_json::Value::as_f64)
+            .unwrap_or(0.0),
+        s.get("stop_reason")
+            .and_then(|r| r.as_str())
+            .unwrap_or("stopped"),
+        n("restarts"),
+        n("violations"),
+        misses,
+        n("orders"),
+        if s.get("safe_state").and_then(serde_json::Value::as_bool) == Some(true) {
+            " (a safe state was still in force at the end)"
+        } else {
+            ""
+        },
+        if degraded.is_empty() {
+            "none".to_string()
+        } else {
+            degraded.join(", ")
+        },
+        dir.join("summary.md").display()
+    )
 }
 
 fn default_run_dir(graph: &Graph) -> PathBuf {

@@ -164,6 +164,8 @@ pub struct NodeSeen {
     pub pid: Option<u32>,
     /// `false` when the process is dead and its resources are stale.
     pub alive: bool,
+    /// The executable the process runs (`/proc/<pid>/exe`), when it is alive and readable.
+    pub exe: Option<std::path::PathBuf>,
 }
 
 fn pid_of(id: &iceoryx2::identifiers::UniqueNodeId) -> Option<u32> {
@@ -188,10 +190,14 @@ pub fn list_nodes(prefix: &str) -> Result<Vec<NodeSeen>, RuntimeError> {
             ),
             NodeState::Inaccessible(id) | NodeState::Undefined(id) => (None, pid_of(id), false),
         };
+        let exe = pid
+            .filter(|_| alive)
+            .and_then(|p| std::fs::read_link(format!("/proc/{p}/exe")).ok());
         seen.push(NodeSeen {
             name: name.unwrap_or_default(),
             pid,
             alive,
+            exe,
         });
         CallbackProgression::Continue
     })

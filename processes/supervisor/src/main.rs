@@ -59,6 +59,10 @@ struct Args {
     /// Make the graph's own shared-memory files owner-only instead of refusing to run.
     #[arg(long)]
     fix_permissions: bool,
+    /// Do not print the summary's markdown at the end (it is in the run folder's summary.md;
+    /// `deftgrip run` prints a short one of its own).
+    #[arg(long)]
+    quiet_summary: bool,
 }
 
 fn main() -> ExitCode {
@@ -233,7 +237,10 @@ fn run(args: &Args) -> Result<ExitCode> {
             if args.attach { ", attaching" } else { "" }
         ),
     );
+    // `deftgrip run`, `top`, `echo` and `ctl` attach as nodes of their own: the `deftgrip`
+    // binary beside the process binaries is the graph's own observer.
     let mut sup = Supervisor::new(plan.clone(), &clock);
+    sup.set_observer_exe(bin_dir.join("deftgrip"));
     let waitset = WaitSetBuilder::new()
         .create::<Ipc>()
         .map_err(|e| anyhow::anyhow!("waitset: {e:?}"))?;
@@ -389,7 +396,9 @@ fn run(args: &Args) -> Result<ExitCode> {
         run_dir.join("summary.json"),
         serde_json::to_string_pretty(&summary)?,
     )?;
-    println!("{md}");
+    if !args.quiet_summary {
+        println!("{md}");
+    }
     say("SUMMARY", &serde_json::to_string(&summary)?);
     Ok(ExitCode::from(exit_code.clamp(0, 255) as u8))
 }

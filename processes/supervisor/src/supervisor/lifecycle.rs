@@ -233,7 +233,11 @@ impl Supervisor {
             self.out.push(Action::CleanupStale);
         }
         for n in nodes.iter().filter(|n| n.alive) {
+            let observer = OBSERVERS.contains(&n.name.as_str())
+                && n.exe.is_some()
+                && n.exe == self.observer_exe;
             let known = self.plan.by_name(&n.name).is_some()
+                || observer
                 || (n.name == self.plan.supervisor_name && n.pid == Some(std::process::id()));
             let key = (n.name.clone(), n.pid);
             if !known && !self.foreign_seen.contains(&key) {

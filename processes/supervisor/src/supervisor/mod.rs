@@ -290,8 +290,19 @@ pub struct Supervisor {
     started_wall: String,
     stop_reason: String,
     foreign_seen: Vec<(String, Option<u32>)>,
+    /// The `deftgrip` command's executable: its observers (`deftgrip run`, `top`, `echo`,
+    /// `ctl`) running it are the graph's own, not foreign nodes.
+    observer_exe: Option<std::path::PathBuf>,
     out: Vec<Action>,
 }
+
+/// Node names of the `deftgrip` command's own observers.
+pub const OBSERVERS: &[&str] = &[
+    "deftgrip-run",
+    "deftgrip-top",
+    "deftgrip-echo",
+    "deftgrip-ctl",
+];
 
 impl Supervisor {
     /// A supervisor for `plan`, started now.
@@ -324,9 +335,18 @@ impl Supervisor {
             started_wall: iso_utc(clock.wall_ns()),
             stop_reason: String::new(),
             foreign_seen: Vec::new(),
+            observer_exe: None,
             out: Vec::new(),
             plan,
         }
+    }
+
+    /// Knows the `deftgrip` command at `exe` (normally beside the supervisor's own binary): a
+    /// node named like one of its [`OBSERVERS`] whose process runs that executable is the
+    /// graph's own observer, not a foreign node. A node with such a name running anything else
+    /// is still reported.
+    pub fn set_observer_exe(&mut self, exe: std::path::PathBuf) {
+        self.observer_exe = Some(exe.canonicalize().unwrap_or(exe));
     }
 
     /// The plan.

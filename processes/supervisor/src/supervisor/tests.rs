@@ -566,3 +566,38 @@ fn a_heartbeat_reporting_its_device_faulted_holds_until_it_clears_and_a_degradab
     assert_eq!(c.orders().len(), before);
     assert!(!c.sup.safe_state());
 }
+
+#[test]
+fn the_deftgrip_commands_own_observers_are_known_and_an_impostor_is_not() {
+    let mut c = Cell::new();
+    let deftgrip = std::path::PathBuf::from("/opt/deftgrip/bin/deftgrip");
+    c.sup.set_observer_exe(deftgrip);
+    let node = |name: &str, pid: u32, exe: &str| runtime::node::NodeSeen {
+        name: name.into(),
+        pid: Some(pid),
+        alive: true,
+        exe: Some(exe.into()),
+    };
+    c.clock.advance(10 * MS);
+    c.step(&[Observation::Nodes(vec![
+        node("deftgrip-run", 900, "/opt/deftgrip/bin/deftgrip"),
+        node("deftgrip-top", 901, "/opt/deftgrip/bin/deftgrip"),
+    ])]);
+    assert!(
+        c.events("foreign_node").is_empty(),
+        "{:?}",
+        c.events("foreign_node")
+    );
+    // The same name from another executable, and an unknown name from the right one.
+    c.clock.advance(10 * MS);
+    c.step(&[Observation::Nodes(vec![
+        node("deftgrip-ctl", 902, "/tmp/evil"),
+        node("sniffer", 903, "/opt/deftgrip/bin/deftgrip"),
+    ])]);
+    let foreign: Vec<_> = c
+        .events("foreign_node")
+        .into_iter()
+        .map(|e| e.process.unwrap_or_default())
+        .collect();
+    assert_eq!(foreign, ["deftgrip-ctl", "sniffer"]);
+}
