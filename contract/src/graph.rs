@@ -30,6 +30,7 @@ pub const KINDS: &[&str] = &[
     "fake-mg400",
     "fake-ur",
     "recorder",
+    "live",
     "smoke-producer",
     "smoke-consumer",
 ];

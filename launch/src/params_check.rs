@@ -1,8 +1,8 @@
 //! `deftgrip check` also reads each process's `[process.params]` the way the process will
 //! ([`Graph::checked_params`]), so a misspelt key or an out-of-range value is found before
 //! anything starts, with the same message the process would give. For the processes on the
-//! process contract (all but the recorder) it also checks the entry's inputs and outputs
-//! against the ports the process declares.
+//! process contract (all but the recorder and the live view) it also checks the entry's inputs
+//! and outputs against the ports the process declares.
 
 use anyhow::{Result, anyhow};
 use runtime::contract::Process;
@@ -29,6 +29,9 @@ pub fn check(graph: &Graph, p: &ProcessSpec) -> Result<bool> {
         "actuator" => contract::<actuator::process::Actuator>(graph, p)?,
         "recorder" => {
             graph.checked_params::<recorder::RecorderParams>(p)?;
+        }
+        "live" => {
+            graph.checked_params::<live::LiveParams>(p)?;
         }
         "world" => contract::<world::process::WorldProcess>(graph, p)?,
         "camera" => contract::<camera::process::Camera>(graph, p)?,

@@ -28,7 +28,7 @@ fn assert_error(file: &str, expected: &str) {
 fn an_unknown_process_kind_is_named_with_the_known_ones() {
     assert_error(
         "unknown_kind.toml",
-        "7:8: process[0].kind: unknown process kind \"tactle\"; known kinds: supervisor, world, camera, tactile, vision, slip, grasp, actuator, arm, fake-mg400, fake-ur, recorder, smoke-producer, smoke-consumer",
+        "7:8: process[0].kind: unknown process kind \"tactle\"; known kinds: supervisor, world, camera, tactile, vision, slip, grasp, actuator, arm, fake-mg400, fake-ur, recorder, live, smoke-producer, smoke-consumer",
     );
 }
 
