@@ -119,6 +119,22 @@ impl OriginRing {
         self.entries.push_back((origin_ns, publish_ns, source));
     }
 
+    /// Publish time of the first message of the newest run of messages with this origin
+    /// published at or before `t_ns`: a command re-sent every cycle counts from when it was
+    /// first sent, and an origin that comes back later (a held command applied again) from
+    /// when it came back.
+    pub fn run_start(&self, origin_ns: u64, t_ns: u64) -> Option<u64> {
+        let mut start = None;
+        for e in self.entries.iter().rev().filter(|e| e.1 <= t_ns) {
+            if e.0 == origin_ns {
+                start = Some(e.1);
+            } else if start.is_some() {
+                break;
+            }
+        }
+        start
+    }
+
     /// `true` when `source` published a message with this origin before `t_ns`.
     pub fn published_before(&self, source: u32, origin_ns: u64, t_ns: u64) -> bool {
         self.entries
@@ -259,10 +275,7 @@ impl Latencies {
                 continue;
             }
             let from = &self.rings[hop.from];
-            let Some(start) = from
-                .publish_of(stamp.origin_ns)
-                .filter(|&s| s <= stamp.publish_ns)
-            else {
+            let Some(start) = from.run_start(stamp.origin_ns, stamp.publish_ns) else {
                 continue;
             };
             let (kind, latency_ns, histogram) = if republished {
@@ -448,6 +461,20 @@ state_age = "15 ms"
         assert_eq!((m[0].kind, m[0].latency_ns), (Span::State, MS));
         assert_eq!(l.hop(0).count(), 22);
         assert_eq!(l.state(0).count(), 4);
+    }
+
+    #[test]
+    fn a_reaction_counts_from_the_newest_run_of_its_origin() {
+        let mut r = OriginRing::new(16);
+        // Origin 1 sent at 10, 20, 30; then 2 at 40; then 1 again at 50, 60.
+        for (o, p) in [(1, 10), (1, 20), (1, 30), (2, 40), (1, 50), (1, 60)] {
+            r.push(o, p, 0);
+        }
+        assert_eq!(r.run_start(1, 35), Some(10));
+        assert_eq!(r.run_start(1, 65), Some(50));
+        assert_eq!(r.run_start(2, 65), Some(40));
+        assert_eq!(r.run_start(3, 65), None);
+        assert_eq!(r.run_start(1, 5), None, "nothing before the output");
     }
 
     #[test]
