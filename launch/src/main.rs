@@ -11,6 +11,7 @@ use runtime::graph::Graph;
 use runtime::spawn::{Children, bin_dir};
 
 mod console;
+mod ctl;
 mod delays;
 mod echo;
 mod install;
@@ -68,6 +69,8 @@ enum Command {
         #[arg(long, value_parser = ["mg400", "ur"])]
         arm_protocol: Option<String>,
     },
+    /// The operator's commands for a running graph (status, pause, resume, place, stop, release-power), answered by its supervisor
+    Ctl(ctl::CtlArgs),
     /// Print the messages of one service of a running graph.
     Echo {
         /// Service, e.g. tactile/sample.
@@ -164,6 +167,7 @@ fn main() -> ExitCode {
             }
         }
         Command::Check { graphs } => check(&graphs),
+        Command::Ctl(args) => ctl::command(&args),
         Command::Echo {
             service,
             graph,

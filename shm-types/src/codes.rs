@@ -322,6 +322,31 @@ code_enum! {
         Resume = 3,
         /// RELEASE-POWER: torque off (finger position unknown, or an operator asks).
         ReleasePower = 4,
+        /// The operator's `place`: finish the pick in progress by placing what is held, then
+        /// start no new one until a `Resume` with reason `Operator`. For the grasp only.
+        PlaceAndWait = 5,
+        /// The operator's `stop`: finish the pick in progress by placing what is held, then
+        /// end the job. For the grasp only.
+        PlaceAndEnd = 6,
+    }
+}
+
+code_enum! {
+    /// What `deftgrip ctl` asks of the supervisor ([`crate::CtlRequest`]).
+    pub enum CtlCommand {
+        /// The supervisor's view: processes, safe state and its causes, operator holds.
+        Status = 1,
+        /// HOLD at the current grip and freeze the arm, until `Resume`.
+        Pause = 2,
+        /// Leave the operator's pause, or the grasp's SafeHold once the fault that caused it
+        /// is over; refused, with the causes, while a fault's safe state is in force.
+        Resume = 3,
+        /// Finish the pick in progress by placing what is held, then wait.
+        Place = 4,
+        /// Finish the pick in progress by placing what is held, then end the job.
+        Stop = 5,
+        /// Torque off the hand. Needs `confirm`.
+        ReleasePower = 6,
     }
 }
 

@@ -509,6 +509,62 @@ impl SafetyOrder {
     pub const NO_PROCESS: u32 = u32::MAX;
 }
 
+/// A command of `deftgrip ctl` to the supervisor, on the request-response service
+/// [`crate::service::CTL`]. The supervisor answers every one with a [`CtlReply`].
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Pod, Zeroable, ZeroCopySend)]
+#[type_name("deftgrip.CtlRequest.v1")]
+pub struct CtlRequest {
+    /// [`crate::CtlCommand`] code.
+    pub command: u32,
+    /// 1 when the operator confirmed (`release-power --confirm`).
+    pub confirm: u32,
+    /// Chosen by the client, echoed in the reply.
+    pub id: u64,
+}
+const _: () = assert!(size_of::<CtlRequest>() == 16 && align_of::<CtlRequest>() == 8);
+
+/// The supervisor's answer to a [`CtlRequest`].
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Pod, Zeroable, ZeroCopySend)]
+#[type_name("deftgrip.CtlReply.v1")]
+pub struct CtlReply {
+    /// The request's `id`.
+    pub id: u64,
+    /// 1 accepted, 0 refused.
+    pub accepted: u32,
+    /// Bytes of `text` used.
+    pub len: u32,
+    /// What was done, or why not, UTF-8.
+    pub text: [u8; CtlReply::TEXT],
+}
+const _: () = assert!(size_of::<CtlReply>() == 16 + CtlReply::TEXT);
+
+impl CtlReply {
+    /// Room for the text, bytes.
+    pub const TEXT: usize = 1024;
+
+    /// A reply to request `id`; the text is cut at a character boundary when it is too long.
+    pub fn new(id: u64, accepted: bool, text: &str) -> Self {
+        let mut r = CtlReply::zeroed();
+        r.id = id;
+        r.accepted = u32::from(accepted);
+        let mut n = text.len().min(Self::TEXT);
+        while !text.is_char_boundary(n) {
+            n -= 1;
+        }
+        r.text[..n].copy_from_slice(&text.as_bytes()[..n]);
+        r.len = n as u32;
+        r
+    }
+
+    /// The text.
+    pub fn text(&self) -> &str {
+        let n = (self.len as usize).min(Self::TEXT);
+        core::str::from_utf8(&self.text[..n]).unwrap_or("(reply text is not UTF-8)")
+    }
+}
+
 /// Ground truth of the simulated cell, published by `world`. Tests and trials judge by it.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Pod, Zeroable, ZeroCopySend)]

@@ -90,6 +90,10 @@ topics! {
         "smoke graph: the samples echoed back";
 }
 
+/// The request-response service of `deftgrip ctl` ([`crate::CtlRequest`] →
+/// [`crate::CtlReply`]), served by the supervisor, below the graph's prefix.
+pub const CTL: &str = "supervisor/ctl";
+
 /// The topic called `name`, if the graph has one.
 pub fn find(name: &str) -> Option<Topic> {
     ALL.iter().copied().find(|t| t.name == name)
@@ -98,6 +102,11 @@ pub fn find(name: &str) -> Option<Topic> {
 /// Full iceoryx2 service name of `topic` under a graph prefix.
 pub fn full_name(prefix: &str, topic: &Topic) -> String {
     format!("deftgrip/{prefix}/{}", topic.name)
+}
+
+/// The iceoryx2 name of the [`CTL`] service of a graph.
+pub fn ctl_name(prefix: &str) -> String {
+    format!("deftgrip/{prefix}/{CTL}")
 }
 
 /// A graph prefix may hold ASCII letters, digits, `_` and `-`, 1–32 characters, because it

@@ -359,7 +359,10 @@ impl SafetyLayer {
                 self.refused_orders += 1;
                 false
             }
-            SafetyOrderKind::FreezeArm => true,
+            // The arm's and the grasp's orders.
+            SafetyOrderKind::FreezeArm
+            | SafetyOrderKind::PlaceAndWait
+            | SafetyOrderKind::PlaceAndEnd => true,
         }
     }
 

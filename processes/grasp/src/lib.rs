@@ -328,6 +328,15 @@ pub enum Input {
     Tick,
     /// The supervisor ordered HOLD: keep the grip, freeze the arm.
     SafeHold,
+    /// The operator resumed (`deftgrip ctl resume`: a Resume order with reason Operator):
+    /// leave SafeHold for the phase it interrupted, and start picks again after a `place`.
+    Resume,
+    /// The operator's `place` (`end = false`) or `stop` (`end = true`): finish the pick in
+    /// progress by placing what is held, then start no new one; with `end` the job ends.
+    Finish {
+        /// End the job once the pick is placed.
+        end: bool,
+    },
 }
 
 /// What a step wants published.
@@ -477,6 +486,11 @@ pub struct GraspMachine {
     lifting_off: bool,
     /// Lifted off, waiting for the grip to hold before the path: since when.
     awaiting_hold: Option<u64>,
+    /// The phase a supervisor's HOLD interrupted, to go back to on the operator's resume;
+    /// `None` when the machine adopted a held grip it knows nothing of (after a restart).
+    held_from: Option<Phase>,
+    /// The operator's `place` or `stop`: no new pick (and, with `true`, the job ends).
+    finishing: Option<bool>,
 }
 
 fn grip(
@@ -518,6 +532,8 @@ impl GraspMachine {
             desired_n: 0.0,
             last_actuator: None,
             held_states: 0,
+            held_from: None,
+            finishing: None,
             last_arm: None,
             transport_moving: false,
             last_grip: None,
@@ -568,11 +584,12 @@ impl GraspMachine {
         self.counts
     }
 
-    /// `true` when every configured pick has ended.
+    /// `true` when every configured pick has ended, or the operator's `stop` placed the last.
     pub fn finished(&self) -> bool {
-        self.p.picks > 0
-            && self.counts.picks_released + self.counts.picks_failed >= self.p.picks
-            && self.phase == Phase::Idle
+        self.phase == Phase::Idle
+            && (self.finishing == Some(true)
+                || (self.p.picks > 0
+                    && self.counts.picks_released + self.counts.picks_failed >= self.p.picks))
     }
 
     fn enter(&mut self, to: Phase, origin_ns: u64, now_ns: u64, reason: u32, out: &mut Outputs) {
@@ -708,7 +725,7 @@ impl GraspMachine {
             Input::Slip(s) => s.stamp.origin_ns,
             Input::Actuator(a) => a.stamp.origin_ns.max(a.applied_ns),
             Input::Arm(a) => a.stamp.origin_ns,
-            Input::Tick | Input::SafeHold => now_ns,
+            Input::Tick | Input::SafeHold | Input::Resume | Input::Finish { .. } => now_ns,
         };
         match input {
             Input::Actuator(a) => self.last_actuator = Some(a),
@@ -717,7 +734,23 @@ impl GraspMachine {
         }
         if input == Input::SafeHold {
             if self.phase != Phase::SafeHold {
+                self.held_from = Some(self.phase);
                 self.safe_hold(origin, now_ns, &mut out);
+            }
+            return out;
+        }
+        if let Input::Finish { end } = input {
+            self.finishing = Some(end || self.finishing == Some(true));
+            return out;
+        }
+        if input == Input::Resume {
+            if self.finishing == Some(false) {
+                self.finishing = None;
+            }
+            if self.phase == Phase::SafeHold
+                && let Some(back) = self.held_from.take()
+            {
+                self.leave_safe_hold(back, origin, now_ns, &mut out);
             }
             return out;
         }
@@ -788,8 +821,38 @@ impl GraspMachine {
         out
     }
 
+    /// Back from SafeHold to the phase it interrupted, on the operator's resume: the grip of
+    /// that phase again (an object in the hand keeps the force it had), and the arm, which
+    /// the supervisor's Resume let go on along its leg, is no longer frozen by SafeHold.
+    fn leave_safe_hold(&mut self, back: Phase, origin: u64, now_ns: u64, out: &mut Outputs) {
+        let holding = matches!(
+            back,
+            Phase::Grasp | Phase::Probe | Phase::Transport | Phase::Correct | Phase::Place
+        );
+        if holding {
+            out.grip = Some(grip(
+                GripMode::Force,
+                CommandCause::Operator,
+                origin,
+                self.grip_n,
+                0.0,
+                0.0,
+            ));
+        }
+        // SafeHold froze the arm itself when the supervisor's own Resume had let it go on;
+        // that freeze is the grasp's to lift.
+        if self
+            .last_arm
+            .is_some_and(|a| a.mode == ArmMode::Frozen.code())
+        {
+            let segment = self.last_arm.map_or(0, |a| a.segment);
+            out.arm = Some(arm(ArmCommandKind::Resume, origin, segment));
+        }
+        self.enter(back, origin, now_ns, 0, out);
+    }
+
     /// SafeHold: freeze the arm, hold the grip (at least the hold floor, at most the crush
-    /// guard). The machine stays there.
+    /// guard). The machine stays there until the operator resumes.
     fn safe_hold(&mut self, origin: u64, now_ns: u64, out: &mut Outputs) {
         out.arm = Some(arm(ArmCommandKind::Freeze, origin, 0));
         let held = self
@@ -810,7 +873,7 @@ impl GraspMachine {
     fn idle(&mut self, origin: u64, now_ns: u64, out: &mut Outputs) {
         let started = *self.started_ns.get_or_insert(now_ns);
         let done = self.counts.picks_released + self.counts.picks_failed;
-        if self.p.picks > 0 && done >= self.p.picks {
+        if (self.p.picks > 0 && done >= self.p.picks) || self.finishing.is_some() {
             return;
         }
         let wait_ms = if done == 0 {

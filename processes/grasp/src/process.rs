@@ -7,8 +7,8 @@ use contract::{Flow, Invalid, ProcessSpec};
 use contract::{InPort, Inbox, Outbox, Ports, Process, StepError, Wake};
 use shm_types::service;
 use shm_types::{
-    ActuatorState, ArmState, DecisionKind, Phase, SafetyOrder, SafetyOrderKind, SlipState,
-    VisionEvent,
+    ActuatorState, ArmState, DecisionKind, Phase, SafetyOrder, SafetyOrderKind, SafetyReason,
+    SlipState, VisionEvent,
 };
 
 use crate::{GraspMachine, GraspParams, Input, Outputs};
@@ -132,9 +132,18 @@ impl Process for Grasp {
         out: &mut impl Outbox,
     ) -> Result<Flow, StepError> {
         while let Some(o) = inbox.next::<SafetyOrder>(service::SUPERVISOR_ORDER)? {
-            if o.order == SafetyOrderKind::Hold.code() {
-                self.run(Input::SafeHold, now_ns, out)?;
-            }
+            let input = match SafetyOrderKind::try_from(o.order) {
+                Ok(SafetyOrderKind::Hold) => Input::SafeHold,
+                // Only the operator's resume ends SafeHold: the supervisor's own, when a fault
+                // is over, lets the actuator and the arm go while the grasp keeps holding.
+                Ok(SafetyOrderKind::Resume) if o.reason == SafetyReason::Operator.code() => {
+                    Input::Resume
+                }
+                Ok(SafetyOrderKind::PlaceAndWait) => Input::Finish { end: false },
+                Ok(SafetyOrderKind::PlaceAndEnd) => Input::Finish { end: true },
+                _ => continue,
+            };
+            self.run(input, now_ns, out)?;
         }
         while let Some(m) = inbox.next::<ArmState>(service::ARM_STATE)? {
             self.run(Input::Arm(m), now_ns, out)?;

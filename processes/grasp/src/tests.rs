@@ -473,3 +473,82 @@ fn an_arm_already_moving_is_not_watched() {
         assert!(m.step(Input::Tick, (30 + 100 * k) * MS).arm.is_none());
     }
 }
+
+#[test]
+fn the_operators_resume_leaves_safe_hold_for_the_transport_it_interrupted() {
+    let mut m = GraspMachine::new(&params(Sensing::Tactile));
+    let t = to_transport(&mut m);
+    m.step(arm_state(1, ArmMode::Moving, 0.2, t + 10 * MS), t + 10 * MS);
+    let held = m.grip_n();
+    m.step(Input::SafeHold, t + 20 * MS);
+    assert_eq!(m.phase(), Phase::SafeHold);
+    // The supervisor's own Resume (the fault is over) lets the arm go: frozen again.
+    let out = m.step(arm_state(1, ArmMode::Moving, 0.3, t + 30 * MS), t + 30 * MS);
+    assert_eq!(out.arm.unwrap().kind, ArmCommandKind::Freeze.code());
+    m.step(arm_state(1, ArmMode::Frozen, 0.3, t + 35 * MS), t + 35 * MS);
+    // The operator's resume: back in Transport, the grip it had, its own freeze lifted.
+    let out = m.step(Input::Resume, t + 40 * MS);
+    assert_eq!(m.phase(), Phase::Transport);
+    let g = out.grip.unwrap();
+    assert_eq!((g.mode, g.force_n), (GripMode::Force.code(), held));
+    assert_eq!(g.cause, CommandCause::Operator.code());
+    let a = out.arm.unwrap();
+    assert_eq!((a.kind, a.segment), (ArmCommandKind::Resume.code(), 1));
+    let out = m.step(arm_state(1, ArmMode::Moving, 0.4, t + 50 * MS), t + 50 * MS);
+    assert!(out.arm.is_none());
+    // On to the place pose and the release, as any pick.
+    m.step(
+        arm_state(3, ArmMode::Done, 1.0, t + 2000 * MS),
+        t + 2000 * MS,
+    );
+    assert_eq!(m.phase(), Phase::Place);
+}
+
+#[test]
+fn a_machine_that_adopted_a_grip_it_knows_nothing_of_stays_in_safe_hold_on_resume() {
+    let mut m = GraspMachine::new(&params(Sensing::Both));
+    for _ in 0..ADOPT_STATES {
+        m.step(actuator(2.0, 0), 0);
+    }
+    assert_eq!(m.phase(), Phase::SafeHold);
+    let out = m.step(Input::Resume, MS);
+    assert_eq!(m.phase(), Phase::SafeHold);
+    assert!(out.grip.is_none() && out.phase.is_none());
+}
+
+#[test]
+fn stop_places_the_object_in_the_hand_then_ends_the_job_and_place_waits() {
+    for end in [true, false] {
+        let mut p = params(Sensing::Tactile);
+        p.picks = 5;
+        let mut m = GraspMachine::new(&p);
+        let t = to_transport(&mut m);
+        m.step(Input::Finish { end }, t + 10 * MS);
+        // The pick goes on to its place pose and release.
+        assert_eq!(m.phase(), Phase::Transport);
+        m.step(arm_state(1, ArmMode::Moving, 0.5, t + 20 * MS), t + 20 * MS);
+        m.step(
+            arm_state(3, ArmMode::Done, 1.0, t + 2000 * MS),
+            t + 2000 * MS,
+        );
+        assert_eq!(m.phase(), Phase::Place);
+        m.step(Input::Tick, t + 2600 * MS);
+        m.step(Input::Tick, t + 3200 * MS);
+        assert_eq!(m.phase(), Phase::Idle);
+        assert_eq!(m.counts().picks_released, 1);
+        // No new approach however long it waits, with a fresh arm at rest.
+        m.step(
+            arm_state(0, ArmMode::Idle, 0.0, t + 9000 * MS),
+            t + 9000 * MS,
+        );
+        m.step(Input::Tick, t + 20_000 * MS);
+        assert_eq!(m.phase(), Phase::Idle);
+        assert_eq!(m.finished(), end, "stop ends the job, place waits");
+        if !end {
+            // place, then resume: the next pick starts.
+            m.step(Input::Resume, t + 20_001 * MS);
+            m.step(Input::Tick, t + 30_000 * MS);
+            assert_eq!(m.phase(), Phase::Approach);
+        }
+    }
+}

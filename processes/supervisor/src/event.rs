@@ -23,6 +23,8 @@ pub enum EventKind {
     Info,
     /// A decision of the grasp's grip-force policy (`grasp/decision`).
     Grip,
+    /// A command of `deftgrip ctl`, accepted or refused.
+    Operator,
 }
 
 /// One line of the event log.

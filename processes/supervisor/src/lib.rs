@@ -17,6 +17,7 @@
 #![forbid(unsafe_code)]
 
 pub mod clock;
+pub mod ctl_server;
 pub mod event;
 pub mod latency;
 pub mod plan;

@@ -241,6 +241,8 @@ fn run(args: &Args) -> Result<ExitCode> {
     // binary beside the process binaries is the graph's own observer.
     let mut sup = Supervisor::new(plan.clone(), &clock);
     sup.set_observer_exe(bin_dir.join("deftgrip"));
+    // `deftgrip ctl`: answered every loop, from the deftgrip command only.
+    let mut ctl = supervisor::ctl_server::CtlServer::open(&node, &bin_dir.join("deftgrip"))?;
     let waitset = WaitSetBuilder::new()
         .create::<Ipc>()
         .map_err(|e| anyhow::anyhow!("waitset: {e:?}"))?;
@@ -283,6 +285,7 @@ fn run(args: &Args) -> Result<ExitCode> {
         for w in &mut watches {
             w.drain(now, &mut obs);
         }
+        ctl.drain(&mut obs);
         for (i, slot) in children.iter_mut().enumerate() {
             if let Some(child) = slot
                 && let Ok(Some(status)) = child.try_wait()
@@ -381,6 +384,7 @@ fn run(args: &Args) -> Result<ExitCode> {
                     writeln!(log, "{line}")?;
                     say("EVENT", &line);
                 }
+                Action::CtlReply { id, accepted, text } => ctl.reply(id, accepted, &text),
                 Action::Exit(code) => {
                     exit_code = code;
                     break 'outer;

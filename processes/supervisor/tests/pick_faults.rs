@@ -1183,6 +1183,109 @@ fn ur_controller_drop_and_protective_stop_in_transport_hold_the_object() {
     }
 }
 
+/// `deftgrip ctl VERB` for the cell, as an operator runs it: exit status and the answer.
+fn ctl(p: &Pick, verb: &str) -> (i32, String) {
+    let out = std::process::Command::new(common::bin_dir().join("deftgrip"))
+        .args(["ctl", verb, "--prefix", &p.cell.prefix, "--timeout-s", "10"])
+        .output()
+        .expect("running deftgrip ctl");
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    (out.status.code().unwrap_or(-1), text)
+}
+
+impl Pick {
+    /// Waits until the grasp enters `phase` after the `k`-th phase seen (0-based).
+    fn until_phase_after(&mut self, phase: Phase, k: usize, limit: Duration) {
+        let until = Instant::now() + limit;
+        while !self.phases.iter().skip(k).any(|&p| p == phase) {
+            assert!(
+                Instant::now() < until,
+                "no {phase:?} after phase {k} within {limit:?}; phases {:?}; log {:#?}",
+                self.phases,
+                self.events()
+            );
+            self.watch(Duration::from_millis(10));
+        }
+    }
+}
+
+#[test]
+fn the_operators_pause_resume_and_a_refused_resume_in_transport_keep_the_object() {
+    let _turn = one_cell_at_a_time();
+    // A stall from 300 ms, a hang only after 5 s: the SIGSTOP below stalls slip, no more.
+    let (mut p, t0) = Pick::in_transport("operator", "", "stall_ms = 300\nhang_ms = 5000");
+
+    // pause: HOLD at the grip, the arm frozen, the grasp in SafeHold; resume: on with the path.
+    let k = p.phases.len();
+    let (code, text) = ctl(&p, "pause");
+    assert_eq!(code, 0, "{text}");
+    assert!(text.starts_with("pause: accepted"), "{text}");
+    p.until_phase_after(Phase::SafeHold, k, Duration::from_secs(5));
+    p.watch(Duration::from_millis(800));
+    p.assert_safe(true);
+    let k = p.phases.len();
+    let (code, text) = ctl(&p, "resume");
+    assert_eq!(code, 0, "{text}");
+    p.until_phase_after(Phase::Transport, k, Duration::from_secs(5));
+    p.watch(Duration::from_millis(300));
+    p.assert_safe(true);
+
+    // A supervisor's HOLD (slip stalled): resume is refused while slip stands, with the cause.
+    let k = p.phases.len();
+    let slip = p.pid("slip");
+    assert!(signal(slip, libc::SIGSTOP));
+    p.event_after("stalled", Some("slip"), t0, Duration::from_secs(5));
+    p.until_phase_after(Phase::SafeHold, k, Duration::from_secs(5));
+    let (code, text) = ctl(&p, "resume");
+    assert_eq!(code, 1, "{text}");
+    assert!(
+        text.contains("refused") && text.contains("slip"),
+        "the refusal names the cause: {text}"
+    );
+    signal(slip, libc::SIGCONT);
+    // The supervisor lifts its own HOLD; the grasp keeps holding until the operator resumes.
+    p.event_after("resume", None, t0, Duration::from_secs(10));
+    p.watch(Duration::from_millis(500));
+    assert_eq!(p.phases.last(), Some(&Phase::SafeHold), "{:?}", p.phases);
+    p.assert_safe(true);
+    let k = p.phases.len();
+    let (code, text) = ctl(&p, "resume");
+    assert_eq!(code, 0, "{text}");
+    p.until_phase_after(Phase::Transport, k, Duration::from_secs(5));
+    // And the pick is placed.
+    p.until_phase_after(Phase::Place, k, Duration::from_secs(30));
+    p.assert_safe(false);
+    // Every command is in the event log, with its answer.
+    let operator: Vec<(String, String)> = p
+        .events()
+        .iter()
+        .filter(|e| e["kind"] == "operator")
+        .map(|e| {
+            (
+                e["what"].as_str().unwrap_or("").to_string(),
+                e["reaction"].as_str().unwrap_or("").to_string(),
+            )
+        })
+        .collect();
+    let expect = [
+        ("pause", "accepted"),
+        ("resume", "accepted"),
+        ("resume", "refused"),
+        ("resume", "accepted"),
+    ];
+    assert_eq!(
+        operator,
+        expect.map(|(w, r)| (w.to_string(), r.to_string())),
+        "{:#?}",
+        p.events()
+    );
+    p.stop();
+}
+
 #[test]
 fn sigkill_of_slip_tactile_and_actuator_in_transport_holds_restarts_and_resumes() {
     let _turn = one_cell_at_a_time();

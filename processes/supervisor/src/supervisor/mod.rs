@@ -18,6 +18,7 @@ use crate::latency::{Latencies, Measured, Span};
 use crate::plan::{Plan, Role};
 
 mod budgets;
+mod ctl;
 mod lifecycle;
 mod log;
 mod safety;
@@ -120,6 +121,19 @@ pub enum Observation {
         /// Why.
         why: String,
     },
+    /// A request of `deftgrip ctl` ([`shm_types::CtlRequest`]); answered by
+    /// [`Action::CtlReply`] with the same `id`.
+    Ctl {
+        /// The wiring's number for the request.
+        id: u64,
+        /// [`shm_types::CtlCommand`] code.
+        command: u32,
+        /// The operator confirmed (`release-power --confirm`).
+        confirm: bool,
+        /// `Err(why)` when the client is not the operator's tool (wrong executable, unknown
+        /// node): the request is refused and reported as a security event.
+        client: Result<(), String>,
+    },
 }
 
 /// What the wiring must do.
@@ -152,6 +166,15 @@ pub enum Action {
     Violation(BudgetViolation),
     /// Append to the event log.
     Log(Event),
+    /// Answer the `deftgrip ctl` request `id`.
+    CtlReply {
+        /// The request's id in [`Observation::Ctl`].
+        id: u64,
+        /// Done (or under way), or refused.
+        accepted: bool,
+        /// What was done, or why not.
+        text: String,
+    },
     /// Everything is stopped: exit with this status.
     Exit(i32),
 }
@@ -245,6 +268,8 @@ enum CauseKey {
     /// A device of process `i` faulted (the process itself runs).
     Device(usize),
     Chain(usize),
+    /// The operator's `deftgrip ctl pause`.
+    Operator,
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -522,6 +547,12 @@ impl Supervisor {
                 }
             }
             Observation::Shutdown { why } => self.begin_stop(why.clone(), 0, now, wall),
+            Observation::Ctl {
+                id,
+                command,
+                confirm,
+                client,
+            } => self.ctl(*id, *command, *confirm, client, now, wall),
         }
     }
 
