@@ -12,7 +12,7 @@ use std::path::{Path, PathBuf};
 use base64::Engine as _;
 use base64::engine::general_purpose::STANDARD as BASE64;
 use mcap::sans_io::LinearReaderOptions;
-use shm_types::FrameHeader;
+use shm_types::{FrameHeader, PixelFormat};
 
 use crate::encode::Recordable;
 
@@ -251,19 +251,26 @@ pub fn decode<T: Recordable>(m: &RecordedMessage<'_>) -> Result<T, ReadError> {
     Ok(bytemuck::pod_read_unaligned(&raw))
 }
 
-/// The frame header and pixels of a recorded `foxglove.RawImage` camera message.
+/// The frame header and pixels of a recorded camera message, as they crossed shared memory:
+/// a `foxglove.RawImage` (the pixels as stored) or a `foxglove.CompressedImage` (PNG or JPEG,
+/// decoded by [`decompress_frame`] and laid out with the recorded header's stride). A PNG
+/// frame comes back bit for bit; a JPEG one with JPEG's losses.
 pub fn decode_frame(m: &RecordedMessage<'_>) -> Result<(FrameHeader, Vec<u8>), ReadError> {
-    if m.schema_name != crate::encode::RAW_IMAGE {
-        return Err(ReadError::Decode {
-            topic: m.topic.to_string(),
-            index: m.index,
-            what: format!(
-                "schema is \"{}\", not {}",
-                m.schema_name,
-                crate::encode::RAW_IMAGE
-            ),
-        });
-    }
+    let compressed = match m.schema_name {
+        crate::encode::RAW_IMAGE => false,
+        crate::encode::COMPRESSED_IMAGE => true,
+        other => {
+            return Err(ReadError::Decode {
+                topic: m.topic.to_string(),
+                index: m.index,
+                what: format!(
+                    "schema is \"{other}\", not {} or {}",
+                    crate::encode::RAW_IMAGE,
+                    crate::encode::COMPRESSED_IMAGE
+                ),
+            });
+        }
+    };
     let v = parse_json(m)?;
     let raw = decode_base64(field(&v, "header_raw", m)?, m, "header_raw")?;
     if raw.len() != size_of::<FrameHeader>() {
@@ -278,7 +285,17 @@ pub fn decode_frame(m: &RecordedMessage<'_>) -> Result<(FrameHeader, Vec<u8>), R
         });
     }
     let header: FrameHeader = bytemuck::pod_read_unaligned(&raw);
-    let pixels = decode_base64(field(&v, "data", m)?, m, "data")?;
+    let data = decode_base64(field(&v, "data", m)?, m, "data")?;
+    let pixels = if compressed {
+        let format = field(&v, "format", m)?;
+        decompress_frame(&header, format, &data).map_err(|e| ReadError::Decode {
+            topic: m.topic.to_string(),
+            index: m.index,
+            what: e.to_string(),
+        })?
+    } else {
+        data
+    };
     let expected = header.stride_bytes as usize * header.height_px as usize;
     if pixels.len() != expected {
         return Err(ReadError::Decode {
@@ -293,4 +310,104 @@ pub fn decode_frame(m: &RecordedMessage<'_>) -> Result<(FrameHeader, Vec<u8>), R
         });
     }
     Ok((header, pixels))
+}
+
+/// Why a compressed frame could not be decoded.
+#[derive(Debug, thiserror::Error)]
+pub enum FrameDecodeError {
+    /// The message names a format deftgrip does not write.
+    #[error("format \"{0}\" is not png or jpeg")]
+    Format(String),
+    /// The header's pixel format is none deftgrip knows.
+    #[error("pixel format code {0} is not bgr8, rgb8 or mono8")]
+    PixelFormat(u32),
+    /// OpenCV could not decode the data.
+    #[error("{format} data of {len} bytes does not decode: {what}")]
+    Codec {
+        /// `png` or `jpeg`.
+        format: String,
+        /// Bytes of data.
+        len: usize,
+        /// OpenCV's message.
+        what: String,
+    },
+    /// The decoded image is not the one the header describes.
+    #[error(
+        "the {format} image is {width}×{height} with {channels} channel(s); the frame header says {want_width}×{want_height} {pixel_format}"
+    )]
+    Mismatch {
+        /// `png` or `jpeg`.
+        format: String,
+        /// Decoded width.
+        width: i32,
+        /// Decoded height.
+        height: i32,
+        /// Decoded channels.
+        channels: i32,
+        /// Header width.
+        want_width: u32,
+        /// Header height.
+        want_height: u32,
+        /// Header pixel format name.
+        pixel_format: &'static str,
+    },
+}
+
+/// Decodes the PNG or JPEG `data` of a compressed frame (OpenCV's `imdecode`) into the pixels
+/// `header` describes: its pixel format (an rgb8 frame swapped back from OpenCV's BGR) and its
+/// stride (row padding zero), `stride_bytes × height_px` bytes.
+pub fn decompress_frame(
+    header: &FrameHeader,
+    format: &str,
+    data: &[u8],
+) -> Result<Vec<u8>, FrameDecodeError> {
+    use opencv::core::Mat;
+    use opencv::prelude::*;
+    if format != "png" && format != "jpeg" {
+        return Err(FrameDecodeError::Format(format.to_string()));
+    }
+    let pixel_format = PixelFormat::try_from(header.pixel_format)
+        .map_err(|_| FrameDecodeError::PixelFormat(header.pixel_format))?;
+    let codec_err = |e: opencv::Error| FrameDecodeError::Codec {
+        format: format.to_string(),
+        len: data.len(),
+        what: e.message,
+    };
+    let buf = Mat::from_slice(data).map_err(codec_err)?;
+    let image = opencv::imgcodecs::imdecode(&buf, opencv::imgcodecs::IMREAD_UNCHANGED)
+        .map_err(codec_err)?;
+    let bpp = pixel_format.bytes_per_pixel() as usize;
+    let (w, h) = (header.width_px as usize, header.height_px as usize);
+    if image.empty()
+        || image.cols() as usize != w
+        || image.rows() as usize != h
+        || image.channels() as usize != bpp
+        || image.depth() != opencv::core::CV_8U
+    {
+        return Err(FrameDecodeError::Mismatch {
+            format: format.to_string(),
+            width: image.cols(),
+            height: image.rows(),
+            channels: image.channels(),
+            want_width: header.width_px,
+            want_height: header.height_px,
+            pixel_format: crate::encode::image_encoding(header.pixel_format),
+        });
+    }
+    let decoded = image.data_bytes().map_err(codec_err)?;
+    let row = w * bpp;
+    let stride = (header.stride_bytes as usize).max(row);
+    let mut pixels = vec![0u8; stride * h];
+    for (dst, src) in pixels
+        .chunks_exact_mut(stride)
+        .zip(decoded.chunks_exact(row))
+    {
+        dst[..row].copy_from_slice(src);
+        if pixel_format == PixelFormat::Rgb8 {
+            for px in dst[..row].chunks_exact_mut(3) {
+                px.swap(0, 2);
+            }
+        }
+    }
+    Ok(pixels)
 }

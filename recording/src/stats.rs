@@ -1,7 +1,7 @@
 //! What the recorder counts per topic and per publisher: messages received and written,
 //! sequence gaps (messages the recorder lost: its subscriber queue overflowed, or frames
 //! replaced by newer ones before it read them), inputs refused by the checks, frames left out
-//! by decimation.
+//! by decimation; and how long compressing a frame took ([`EncodeStats`]).
 
 use serde::{Deserialize, Serialize};
 use shm_types::Stamp;
@@ -108,6 +108,108 @@ pub struct SessionStats {
     pub max_cycle_us: u64,
     /// Per topic, in the graph's input order.
     pub topics: Vec<TopicStats>,
+    /// The compression of frames, when frames are stored compressed.
+    #[serde(default)]
+    pub frame_encoding: Option<EncodeStats>,
+}
+
+/// Width of a bin of [`EncodeStats`]'s histogram, microseconds.
+const ENCODE_BIN_US: u64 = 10;
+/// Bins of [`EncodeStats`]'s histogram: 0–50 ms; longer encodes fall into the last one (their
+/// exact maximum is kept apart).
+const ENCODE_BINS: usize = 5000;
+
+/// How long compressing frames took (on the recorder's encoder thread), with quantiles from a
+/// fixed histogram of 10 µs bins, so that a recording of any length keeps a few kilobytes.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct EncodeStats {
+    /// `png` or `jpeg`.
+    pub codec: String,
+    /// Frames compressed.
+    pub frames: u64,
+    /// Frames OpenCV could not compress (not written).
+    pub failed: u64,
+    /// Frames left out because the encoder thread still had its whole queue of earlier frames
+    /// (the loop that drains the subscribers never waits for it).
+    pub behind: u64,
+    /// Bytes of compressed image data (before base64).
+    pub image_bytes: u64,
+    /// Mean encode time, microseconds.
+    pub mean_us: f64,
+    /// Median, microseconds (to a bin of 10 µs).
+    pub p50_us: u64,
+    /// 99th percentile, microseconds (to a bin of 10 µs).
+    pub p99_us: u64,
+    /// Longest, microseconds.
+    pub max_us: u64,
+    #[serde(skip)]
+    total_us: u64,
+    #[serde(skip)]
+    bins: Vec<u32>,
+}
+
+impl EncodeStats {
+    /// Empty counters for `codec`.
+    pub fn new(codec: &str) -> Self {
+        EncodeStats {
+            codec: codec.to_string(),
+            bins: vec![0; ENCODE_BINS],
+            ..EncodeStats::default()
+        }
+    }
+
+    /// Counts one frame compressed into `bytes` bytes in `us` microseconds.
+    pub fn record(&mut self, us: u64, bytes: usize) {
+        if self.bins.len() != ENCODE_BINS {
+            self.bins = vec![0; ENCODE_BINS];
+        }
+        self.frames += 1;
+        self.image_bytes += bytes as u64;
+        self.total_us += us;
+        self.max_us = self.max_us.max(us);
+        let bin = ((us / ENCODE_BIN_US) as usize).min(ENCODE_BINS - 1);
+        self.bins[bin] += 1;
+        self.mean_us = self.total_us as f64 / self.frames as f64;
+        self.p50_us = self.quantile(0.5);
+        self.p99_us = self.quantile(0.99);
+    }
+
+    /// The counters without the histogram (what the reports carry).
+    pub fn summary(&self) -> EncodeStats {
+        EncodeStats {
+            codec: self.codec.clone(),
+            frames: self.frames,
+            failed: self.failed,
+            behind: self.behind,
+            image_bytes: self.image_bytes,
+            mean_us: self.mean_us,
+            p50_us: self.p50_us,
+            p99_us: self.p99_us,
+            max_us: self.max_us,
+            total_us: self.total_us,
+            bins: Vec::new(),
+        }
+    }
+
+    /// The `q` quantile (nearest rank), microseconds: the upper edge of its bin, at most the
+    /// maximum.
+    pub fn quantile(&self, q: f64) -> u64 {
+        if self.frames == 0 {
+            return 0;
+        }
+        let rank = ((q * self.frames as f64).ceil() as u64).clamp(1, self.frames);
+        let mut seen = 0u64;
+        for (i, &n) in self.bins.iter().enumerate() {
+            seen += u64::from(n);
+            if seen >= rank {
+                if i == ENCODE_BINS - 1 {
+                    return self.max_us;
+                }
+                return ((i as u64 + 1) * ENCODE_BIN_US).min(self.max_us);
+            }
+        }
+        self.max_us
+    }
 }
 
 impl SessionStats {
@@ -126,6 +228,17 @@ impl SessionStats {
         m.insert("capped_cycles".into(), self.capped_cycles.to_string());
         m.insert("max_cycle_us".into(), self.max_cycle_us.to_string());
         m.insert("gaps".into(), self.gaps().to_string());
+        if let Some(e) = &self.frame_encoding {
+            m.insert("frames.codec".into(), e.codec.clone());
+            m.insert("frames.encoded".into(), e.frames.to_string());
+            m.insert("frames.failed".into(), e.failed.to_string());
+            m.insert("frames.behind".into(), e.behind.to_string());
+            m.insert("frames.image_bytes".into(), e.image_bytes.to_string());
+            m.insert("frames.encode_mean_us".into(), format!("{:.0}", e.mean_us));
+            m.insert("frames.encode_p50_us".into(), e.p50_us.to_string());
+            m.insert("frames.encode_p99_us".into(), e.p99_us.to_string());
+            m.insert("frames.encode_max_us".into(), e.max_us.to_string());
+        }
         for t in &self.topics {
             let k = &t.topic;
             m.insert(format!("{k}.received"), t.received.to_string());
@@ -171,5 +284,30 @@ mod tests {
         assert_eq!(t.publishers[0].first_seq, 5);
         assert_eq!(t.publishers[0].last_seq, 9);
         assert_eq!(t.publishers[0].received, 3);
+    }
+
+    #[test]
+    fn encode_quantiles_come_from_the_histogram_and_never_pass_the_maximum() {
+        let mut e = EncodeStats::new("jpeg");
+        assert_eq!(e.quantile(0.5), 0);
+        for us in 1..=100u64 {
+            e.record(us * 10 - 5, 1000);
+        }
+        // 5, 15, …, 995 µs: the 50th is 495 µs, in the bin 490–500; the 99th 985 µs.
+        assert_eq!(e.p50_us, 500);
+        assert_eq!(e.p99_us, 990);
+        assert_eq!(e.max_us, 995);
+        assert!((e.mean_us - 500.0).abs() < 1e-9);
+        assert_eq!(e.image_bytes, 100_000);
+        e.record(80_000, 10);
+        assert_eq!(e.quantile(1.0), 80_000, "beyond the last bin: the maximum");
+        let m = SessionStats {
+            frame_encoding: Some(e),
+            ..SessionStats::default()
+        }
+        .metadata();
+        assert_eq!(m["frames.codec"], "jpeg");
+        assert_eq!(m["frames.encoded"], "101");
+        assert_eq!(m["frames.encode_max_us"], "80000");
     }
 }
