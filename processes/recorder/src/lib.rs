@@ -1,12 +1,17 @@
 //! The recorder process: subscribes read-only to the topics listed as its `[[process.input]]`
 //! entries and writes them to MCAP files in the run folder, which Foxglove opens as they are.
 //!
-//! - **What is written.** Camera frames as `foxglove.RawImage`, every other message as JSON
-//!   with a JSON schema named after its deftgrip type (`deftgrip.TactileSample.v1`), carrying
-//!   its stamp, every field, and its exact bytes (`raw`, base64), see [`recording::encode`]. JSON rather
-//!   than protobuf: one encoding for every channel, schemas derived from the messages
-//!   themselves, no descriptor sets to build, and Foxglove reads `foxglove.RawImage` in JSON
-//!   with base64 pixel data. The cost is a third more bytes per frame than protobuf's raw bytes.
+//! - **What is written.** Camera frames as `foxglove.CompressedImage`, JPEG by default
+//!   (`frames = "jpeg"`, `jpeg_quality`), lossless PNG (`frames = "png"`) or as they crossed
+//!   shared memory (`frames = "raw"`, `foxglove.RawImage`); the compression runs on a thread of
+//!   the recorder's own ([`recording::encode::encode_compressed_frame`]), never in the camera and
+//!   never in the loop that drains the subscribers. Budget violations as counts per
+//!   `violation_interval_ms` and per (kind, subject) with the worst lateness ([`violations`]),
+//!   or each one (`violations = "each"`). Every other message as JSON with a JSON schema named
+//!   after its deftgrip type (`deftgrip.TactileSample.v1`), carrying its stamp, every field,
+//!   and its exact bytes (`raw`, base64), see [`recording::encode`]. JSON rather than protobuf:
+//!   one encoding for every channel, schemas derived from the messages themselves, no
+//!   descriptor sets to build, and Foxglove reads both image schemas in JSON with base64 data.
 //!   A message's MCAP `log_time` is the time the recorder received it, its `publish_time` the
 //!   publisher's `stamp.publish_ns` (both CLOCK_MONOTONIC, like every stamp).
 //! - **Never in the control path's way.** The recorder only subscribes; iceoryx2 overwrites the
@@ -24,8 +29,11 @@
 
 #![forbid(unsafe_code)]
 
+pub mod violations;
+
 use std::path::PathBuf;
 
+use recording::encode::ImageCodec;
 use serde::Deserialize;
 
 /// Environment variable with the run folder, set by the supervisor for every child.
@@ -54,8 +62,40 @@ pub struct RecorderParams {
     pub flush_ms: u64,
     /// Write one camera frame in this many (1 writes every frame).
     pub frame_every: u32,
+    /// How frames are stored: `jpeg` (`foxglove.CompressedImage`, lossy, small), `png`
+    /// (`foxglove.CompressedImage`, lossless) or `raw` (`foxglove.RawImage`, the bytes as they
+    /// crossed shared memory).
+    pub frames: String,
+    /// JPEG quality, 1–100, for `frames = "jpeg"`.
+    pub jpeg_quality: u8,
+    /// zlib level, 0–9, for `frames = "png"`.
+    pub png_compression: u8,
+    /// How budget violations are stored: `counts` (one message per interval and per kind and
+    /// subject, with the count and the worst lateness) or `each` (every violation).
+    pub violations: String,
+    /// The interval of the violation counts, milliseconds (100–60000).
+    pub violation_interval_ms: u64,
     /// Messages taken from one topic in one cycle at most (16–10000).
     pub max_per_cycle: usize,
+}
+
+/// How the recorder stores camera frames.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FrameStore {
+    /// As they crossed shared memory, `foxglove.RawImage`.
+    Raw,
+    /// Compressed, `foxglove.CompressedImage`.
+    Compressed(ImageCodec),
+}
+
+impl FrameStore {
+    /// The name in the params and the session metadata: `raw`, `png` or `jpeg`.
+    pub fn name(self) -> &'static str {
+        match self {
+            FrameStore::Raw => "raw",
+            FrameStore::Compressed(c) => c.format(),
+        }
+    }
 }
 
 impl Default for RecorderParams {
@@ -70,6 +110,11 @@ impl Default for RecorderParams {
             max_duration_s: 0.0,
             flush_ms: 500,
             frame_every: 1,
+            frames: "jpeg".into(),
+            jpeg_quality: 90,
+            png_compression: 1,
+            violations: "counts".into(),
+            violation_interval_ms: 1000,
             max_per_cycle: 256,
         }
     }
@@ -144,6 +189,45 @@ impl RecorderParams {
         if self.frame_every == 0 {
             return err("frame_every", "0 writes no frame; use 1 or more".into());
         }
+        if !["jpeg", "png", "raw"].contains(&self.frames.as_str()) {
+            return err(
+                "frames",
+                format!(
+                    "\"{}\" is not known; use \"jpeg\" (foxglove.CompressedImage, lossy), \"png\" (foxglove.CompressedImage, lossless) or \"raw\" (foxglove.RawImage)",
+                    self.frames
+                ),
+            );
+        }
+        if !(1..=100).contains(&self.jpeg_quality) {
+            return err(
+                "jpeg_quality",
+                format!("{} is out of range; use 1–100", self.jpeg_quality),
+            );
+        }
+        if self.png_compression > 9 {
+            return err(
+                "png_compression",
+                format!("{} is out of range; use 0–9", self.png_compression),
+            );
+        }
+        if self.violations != "counts" && self.violations != "each" {
+            return err(
+                "violations",
+                format!(
+                    "\"{}\" is not known; use \"counts\" (one message per interval and subject) or \"each\"",
+                    self.violations
+                ),
+            );
+        }
+        if !(100..=60_000).contains(&self.violation_interval_ms) {
+            return err(
+                "violation_interval_ms",
+                format!(
+                    "{} is out of range; use 100–60000",
+                    self.violation_interval_ms
+                ),
+            );
+        }
         if !(16..=10_000).contains(&self.max_per_cycle) {
             return err(
                 "max_per_cycle",
@@ -159,6 +243,25 @@ impl RecorderParams {
             );
         }
         Ok(())
+    }
+
+    /// How frames are stored, from `frames`, `jpeg_quality` and `png_compression` (checked by
+    /// [`RecorderParams::validate`]; an unknown name is stored raw).
+    pub fn frame_store(&self) -> FrameStore {
+        match self.frames.as_str() {
+            "jpeg" => FrameStore::Compressed(ImageCodec::Jpeg {
+                quality: self.jpeg_quality,
+            }),
+            "png" => FrameStore::Compressed(ImageCodec::Png {
+                compression: self.png_compression,
+            }),
+            _ => FrameStore::Raw,
+        }
+    }
+
+    /// `true` when violations are stored as counts per interval.
+    pub fn count_violations(&self) -> bool {
+        self.violations == "counts"
     }
 
     /// The folder for the files: `dir`, else `run_dir` (from [`RUN_DIR_ENV`]).
@@ -187,6 +290,73 @@ mod tests {
             ..RecorderParams::default()
         };
         assert_eq!(bad.validate().unwrap_err().key, "frame_every");
+        let bad = RecorderParams {
+            frames: "webp".into(),
+            ..RecorderParams::default()
+        };
+        assert_eq!(
+            bad.validate().unwrap_err().to_string(),
+            "params.frames: \"webp\" is not known; use \"jpeg\" (foxglove.CompressedImage, lossy), \"png\" (foxglove.CompressedImage, lossless) or \"raw\" (foxglove.RawImage)"
+        );
+        for (p, key) in [
+            (
+                RecorderParams {
+                    jpeg_quality: 0,
+                    ..RecorderParams::default()
+                },
+                "jpeg_quality",
+            ),
+            (
+                RecorderParams {
+                    png_compression: 10,
+                    ..RecorderParams::default()
+                },
+                "png_compression",
+            ),
+            (
+                RecorderParams {
+                    violations: "some".into(),
+                    ..RecorderParams::default()
+                },
+                "violations",
+            ),
+            (
+                RecorderParams {
+                    violation_interval_ms: 50,
+                    ..RecorderParams::default()
+                },
+                "violation_interval_ms",
+            ),
+        ] {
+            assert_eq!(p.validate().unwrap_err().key, key);
+        }
+    }
+
+    #[test]
+    fn frames_are_jpeg_by_default_and_each_store_is_chosen_by_name() {
+        let p = RecorderParams::default();
+        assert_eq!(
+            p.frame_store(),
+            FrameStore::Compressed(ImageCodec::Jpeg { quality: 90 })
+        );
+        assert!(p.count_violations());
+        let png = RecorderParams {
+            frames: "png".into(),
+            png_compression: 3,
+            ..RecorderParams::default()
+        };
+        assert_eq!(
+            png.frame_store(),
+            FrameStore::Compressed(ImageCodec::Png { compression: 3 })
+        );
+        let raw = RecorderParams {
+            frames: "raw".into(),
+            violations: "each".into(),
+            ..RecorderParams::default()
+        };
+        assert_eq!(raw.frame_store(), FrameStore::Raw);
+        assert_eq!(raw.frame_store().name(), "raw");
+        assert!(!raw.count_violations());
     }
 
     #[test]

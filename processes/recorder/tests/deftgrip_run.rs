@@ -1,7 +1,8 @@
 //! A recording made by `deftgrip run` (the shipped simulated-cell graph, recorder included,
 //! with one object) read back, and replayed: channels, schemas and message counts against the
-//! supervisor's summary, and the slip regulator's output reproduced bit for bit by
-//! `deftgrip replay`. Both tests share one run of at most 25 s.
+//! supervisor's summary (every frame kept, as JPEG; violations as counts), and the slip
+//! regulator's output reproduced bit for bit by `deftgrip replay` from it, vision replayed
+//! from the decoded frames. Both tests share one run of at most 25 s.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -119,12 +120,23 @@ fn a_recording_of_deftgrip_run_has_every_channel_schema_and_message() {
     let mut per_topic: BTreeMap<String, u64> = BTreeMap::new();
     let mut schemas = BTreeMap::new();
     let mut last_stats = BTreeMap::new();
+    let mut violations_counted = 0u64;
     for f in &r.files {
         let info = read::read_file(f, |m| -> Result<(), read::ReadError> {
-            // Every message decodes to its deftgrip type (frames to header + pixels).
+            // Every message decodes to its deftgrip type (frames to header + pixels of the
+            // camera's size).
             match m.topic {
                 "camera/frame" => {
-                    read::decode_frame(m)?;
+                    let (header, pixels) = read::decode_frame(m)?;
+                    assert_eq!((header.width_px, header.height_px), (320, 256));
+                    assert_eq!(pixels.len(), header.stride_bytes as usize * 256);
+                }
+                "supervisor/violation" => {
+                    let v: serde_json::Value = serde_json::from_slice(m.data).unwrap();
+                    let n = v["count"].as_u64().expect("a count per interval");
+                    assert!(n >= 1, "{v}");
+                    assert!(v["subject_name"].as_str().is_some(), "{v}");
+                    violations_counted += n;
                 }
                 "tactile/sample" => {
                     read::decode::<shm_types::TactileSample>(m)?;
@@ -151,8 +163,16 @@ fn a_recording_of_deftgrip_run_has_every_channel_schema_and_message() {
             .cloned()
             .expect("each file closes with the recorder's stats");
     }
-    // Channels: every input of the recorder, and its own stats.
-    let mut expected: Vec<String> = r.recorder_inputs.clone();
+    // Channels: every input of the recorder, and its own stats (violations only when the
+    // supervisor published one).
+    let mut expected: Vec<String> = r
+        .recorder_inputs
+        .iter()
+        .filter(|t| {
+            *t != "supervisor/violation" || last_stats["supervisor/violation.received"] != "0"
+        })
+        .cloned()
+        .collect();
     expected.push("recorder/stats".into());
     expected.sort();
     let mut got: Vec<String> = per_topic.keys().cloned().collect();
@@ -162,7 +182,9 @@ fn a_recording_of_deftgrip_run_has_every_channel_schema_and_message() {
     for (topic, (name, encoding)) in &schemas {
         assert_eq!(encoding, "jsonschema", "{topic}");
         if topic == "camera/frame" {
-            assert_eq!(name, "foxglove.RawImage");
+            assert_eq!(name, "foxglove.CompressedImage");
+        } else if topic == "supervisor/violation" {
+            assert_eq!(name, "deftgrip.BudgetViolationCounts.v1");
         } else if topic != "recorder/stats" {
             match shm_types::service::find(topic).unwrap().payload {
                 shm_types::service::Payload::Message(type_name) => {
@@ -176,22 +198,38 @@ fn a_recording_of_deftgrip_run_has_every_channel_schema_and_message() {
     // recorder a little later, and stops last but one).
     let topics = r.summary["topics"].as_array().unwrap();
     for t in &r.recorder_inputs {
-        // The supervisor counts what it publishes itself apart from the topics it reads.
-        let published = if t == "supervisor/violation" {
-            r.summary["violations"].as_u64().unwrap()
-        } else {
-            topics
-                .iter()
-                .find(|x| x["name"] == t.as_str())
-                .map_or(0, |x| x["messages"].as_u64().unwrap())
-        };
-        let recorded = per_topic[t];
+        let received: u64 = last_stats[&format!("{t}.received")].parse().unwrap();
         let written: u64 = last_stats[&format!("{t}.written")].parse().unwrap();
         let gaps: u64 = last_stats[&format!("{t}.gaps")].parse().unwrap();
+        let recorded = per_topic.get(t).copied().unwrap_or(0);
         assert_eq!(
             recorded, written,
             "{t}: the stats count what is in the files"
         );
+        // The supervisor counts what it publishes itself apart from the topics it reads.
+        if t == "supervisor/violation" {
+            let published = r.summary["violations"].as_u64().unwrap();
+            eprintln!(
+                "{t}: supervisor published {published}, recorder received {received} in {recorded} counts, lost {gaps}"
+            );
+            assert_eq!(
+                violations_counted, received,
+                "every violation received is counted"
+            );
+            assert!(
+                received + gaps <= published,
+                "{t}: {received} + {gaps} lost of {published}"
+            );
+            assert!(
+                recorded <= received,
+                "{t}: {recorded} count messages for {received} violations"
+            );
+            continue;
+        }
+        let published = topics
+            .iter()
+            .find(|x| x["name"] == t.as_str())
+            .map_or(0, |x| x["messages"].as_u64().unwrap());
         eprintln!("{t}: supervisor saw {published}, recorded {recorded}, lost {gaps}");
         assert!(
             recorded <= published + published / 50 + 2,
@@ -203,18 +241,25 @@ fn a_recording_of_deftgrip_run_has_every_channel_schema_and_message() {
                 "{t}: recorded {recorded} of {published}"
             );
         }
-        // The supervisor publishes violations in bursts larger than a subscriber queue; the
-        // recorder may lose some of those, and counts them. Everything else arrives at most at
-        // the world's 1 kHz and must be complete.
-        if t == "supervisor/violation" {
-            assert!(
-                recorded + gaps <= published,
-                "{t}: {recorded} + {gaps} lost"
-            );
-        } else if t != "camera/frame" {
+        // Everything arrives at most at the world's 1 kHz and must be complete; frames are
+        // compressed on the recorder's own thread and none is left out for it.
+        if t != "camera/frame" {
             assert_eq!(gaps, 0, "{t}: the recorder lost messages");
+        } else {
+            assert_eq!(recorded, received, "every frame received is written");
         }
     }
+    assert_eq!(last_stats["frames.codec"], "jpeg");
+    assert_eq!(last_stats["frames.behind"], "0");
+    assert_eq!(last_stats["frames.failed"], "0");
+    eprintln!(
+        "frames encoded {}, mean {} µs, p50 {} µs, p99 {} µs, max {} µs",
+        last_stats["frames.encoded"],
+        last_stats["frames.encode_mean_us"],
+        last_stats["frames.encode_p50_us"],
+        last_stats["frames.encode_p99_us"],
+        last_stats["frames.encode_max_us"]
+    );
     assert!(per_topic["camera/frame"] > 50);
     assert!(per_topic["grasp/phase"] >= 5);
     assert!(per_topic["recorder/stats"] >= 5);
@@ -265,5 +310,6 @@ fn replay_reproduces_the_recorded_regulator_output_bit_for_bit() {
         .iter()
         .find(|o| o["topic"] == "vision/indexes")
         .expect("vision replayed");
+    // From JPEG frames: every recorded index has its frame, decoded and replayed.
     assert!(vision["compared"].as_u64().unwrap() > 50, "{vision:#}");
 }
