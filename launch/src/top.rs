@@ -220,9 +220,25 @@ impl Model {
 
     /// A message of `topic` with this stamp: counts for its rate, ends hops and chains.
     pub fn message(&mut self, topic: &Topic, stamp: &Stamp) {
-        if let Some(i) = self.topics.iter().position(|(t, _)| t == topic) {
-            self.topics[i].1.take(stamp);
-            self.latencies.observe(i, stamp);
+        self.messages(&[(*topic, *stamp)]);
+    }
+
+    /// Messages read together: every origin is remembered before any latency is measured,
+    /// and they are measured in the order they were published, as the supervisor does — so a
+    /// hop's end read from its topic before its start is read from another still matches.
+    pub fn messages(&mut self, batch: &[(Topic, Stamp)]) {
+        let mut known: Vec<(usize, Stamp)> = Vec::with_capacity(batch.len());
+        for (topic, stamp) in batch {
+            if let Some(i) = self.topics.iter().position(|(t, _)| t == topic) {
+                self.topics[i].1.take(stamp);
+                self.latencies.remember(i, stamp);
+                known.push((i, *stamp));
+            }
+        }
+        known.sort_by_key(|(_, s)| s.publish_ns);
+        let mut out = Vec::new();
+        for (i, stamp) in &known {
+            self.latencies.measure(*i, stamp, &mut out);
         }
     }
 
@@ -759,19 +775,18 @@ impl Tap {
     /// Feeds everything that arrived into `model`; samples CPU use every [`CPU_EVERY`].
     fn poll(&mut self, model: &mut Model) -> Result<()> {
         let now = monotonic_ns();
+        let mut batch: Vec<(Topic, Stamp)> = Vec::new();
         for (topic, source) in &mut self.stamps {
             self.scratch.clear();
             source.drain(now, &mut self.scratch)?;
-            for s in &self.scratch {
-                model.message(topic, s);
-            }
+            batch.extend(self.scratch.iter().map(|s| (*topic, *s)));
         }
         while let Some(h) = self.heartbeat.receive(now)? {
-            model.message(&service::HEARTBEAT, &h.stamp);
+            batch.push((service::HEARTBEAT, h.stamp));
             model.heartbeat(&h);
         }
         while let Some(h) = self.health.receive(now)? {
-            model.message(&service::HEALTH, &h.stamp);
+            batch.push((service::HEALTH, h.stamp));
             model.health(&h);
         }
         while let Some(v) = self.violation.receive(now)? {
@@ -779,22 +794,23 @@ impl Tap {
         }
         if let Some(input) = &self.phase {
             while let Some(p) = input.receive(now)? {
-                model.message(&service::PHASE, &p.stamp);
+                batch.push((service::PHASE, p.stamp));
                 model.phase(&p);
             }
         }
         if let Some(input) = &self.actuator {
             while let Some(a) = input.receive(now)? {
-                model.message(&service::ACTUATOR_STATE, &a.stamp);
+                batch.push((service::ACTUATOR_STATE, a.stamp));
                 model.actuator(&a);
             }
         }
         if let Some(input) = &self.slip {
             while let Some(s) = input.receive(now)? {
-                model.message(&service::SLIP_STATE, &s.stamp);
+                batch.push((service::SLIP_STATE, s.stamp));
                 model.slip(&s);
             }
         }
+        model.messages(&batch);
         if let Some(tail) = &mut self.events {
             for line in tail.lines() {
                 model.event_line(&line);
