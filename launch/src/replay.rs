@@ -11,7 +11,11 @@
 //! published before the slip process started). The values, f_inf, β, Σβ, F_des and F_G, are
 //! recomputed, and must come out bit for bit. Vision is replayed the same way: the recorded
 //! frames that have recorded indexes, with the phase events and grip commands that vision had
-//! read by then.
+//! read by then. Frames are read as they were stored: `foxglove.RawImage`, or
+//! `foxglove.CompressedImage` decoded back into the camera's pixel layout. From raw or PNG
+//! frames vision sees the camera's pixels and its indexes come out bit for bit; from JPEG
+//! frames (the recorder's default) it sees JPEG's approximation of them, and the report counts
+//! how many indexes still match.
 //!
 //! The parameters are the recorded graph's (the file's `graph.toml` attachment), or those of
 //! `--graph FILE`, to see what other thresholds would have done with the same session.
@@ -137,6 +141,8 @@ pub struct ReplayReport {
     pub recorder_gaps: BTreeMap<String, u64>,
     /// Where the parameters came from.
     pub params_from: String,
+    /// How the frames were stored: `raw`, `png` or `jpeg` (none without frames).
+    pub frames: Option<String>,
     /// The outputs compared.
     pub outputs: Vec<OutputDiff>,
 }
@@ -447,6 +453,17 @@ fn print(report: &ReplayReport) {
         println!("  cut off: {c}");
     }
     println!("parameters: {}", report.params_from);
+    if let Some(frames) = &report.frames {
+        let how = match frames.as_str() {
+            "jpeg" => {
+                "JPEG, decoded: lossy, so vision sees an approximation of the camera's pixels and its indexes need not match bit for bit"
+            }
+            "png" => "PNG, decoded: lossless, vision sees the camera's pixels",
+            "raw" => "raw, as they crossed shared memory",
+            _ => "as stored",
+        };
+        println!("frames: {frames} ({how})");
+    }
     let lost: u64 = report.recorder_gaps.values().sum();
     println!("messages lost by the recorder (sequence gaps): {lost}");
     println!();
@@ -480,9 +497,28 @@ fn print(report: &ReplayReport) {
     }
 }
 
-/// Runs `deftgrip replay`. Fails (exit 1) when the regulator does not reproduce every
-/// compared `slip/state` bit for bit.
-pub fn command(args: &ReplayArgs) -> Result<std::process::ExitCode> {
+/// How the recording stored its frames: the recorder's `frames` (`jpeg`, `png`, `raw`), or
+/// from the channel's schema in a recording made before the recorder compressed frames.
+fn frame_store(infos: &[FileInfo]) -> Option<String> {
+    let info = infos
+        .iter()
+        .find(|i| i.schemas.contains_key(service::CAMERA_FRAME.name))?;
+    if let Some(frames) = info
+        .metadata
+        .get("deftgrip.recording")
+        .and_then(|m| m.get("frames"))
+    {
+        return Some(frames.clone());
+    }
+    let (schema, _) = &info.schemas[service::CAMERA_FRAME.name];
+    Some(match schema.as_str() {
+        recording::encode::RAW_IMAGE => "raw".to_string(),
+        other => other.to_string(),
+    })
+}
+
+/// Replays the recordings `args` names and compares the outputs with the recorded ones.
+pub fn replay(args: &ReplayArgs) -> Result<ReplayReport> {
     let files = read::expand(&args.inputs)?;
     if files.is_empty() {
         bail!(
@@ -499,6 +535,7 @@ pub fn command(args: &ReplayArgs) -> Result<std::process::ExitCode> {
     let mut report = ReplayReport {
         files: files.iter().map(|f| f.display().to_string()).collect(),
         params_from,
+        frames: frame_store(&session.infos),
         ..ReplayReport::default()
     };
     for info in &session.infos {
@@ -523,14 +560,24 @@ pub fn command(args: &ReplayArgs) -> Result<std::process::ExitCode> {
             }
         }
     }
-    let slip = replay_slip(&graph, &session)?;
-    let slip_exact = slip.compared == slip.exact && slip.compared > 0;
-    report.outputs.push(slip);
+    report.outputs.push(replay_slip(&graph, &session)?);
     if !args.no_vision && report.messages.contains_key(service::CAMERA_FRAME.name) {
         report
             .outputs
             .push(replay_vision(&graph, &session, &files)?);
     }
+    Ok(report)
+}
+
+/// Runs `deftgrip replay`. Fails (exit 1) when the regulator does not reproduce every
+/// compared `slip/state` bit for bit.
+pub fn command(args: &ReplayArgs) -> Result<std::process::ExitCode> {
+    let report = replay(args)?;
+    let slip_exact = report
+        .outputs
+        .iter()
+        .find(|o| o.topic == service::SLIP_STATE.name)
+        .is_some_and(|o| o.compared == o.exact && o.compared > 0);
     print(&report);
     if let Some(path) = &args.json {
         std::fs::write(path, serde_json::to_string_pretty(&report)?)
@@ -541,4 +588,314 @@ pub fn command(args: &ReplayArgs) -> Result<std::process::ExitCode> {
     } else {
         std::process::ExitCode::FAILURE
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use bytemuck::Zeroable;
+    use recording::encode::{self, FrameScratch, ImageCodec, Recordable};
+    use recording::stats::SessionStats;
+    use recording::writer::{ChannelDef, Recording, WriterOptions};
+    use shm_types::{GripCommand, PixelFormat, Stamp};
+
+    const MS: u64 = 1_000_000;
+
+    fn sim_cell() -> (PathBuf, Graph) {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("graphs/sim-cell.toml");
+        let graph = Graph::load(&path).unwrap();
+        (path, graph)
+    }
+
+    fn phase(seq: u64, from: Phase, to: Phase, at_ns: u64) -> PhaseEvent {
+        let mut e = PhaseEvent::zeroed();
+        e.stamp = Stamp {
+            seq,
+            origin_ns: at_ns,
+            publish_ns: at_ns,
+            source: 6,
+            epoch: 11,
+        };
+        e.from = from.code();
+        e.to = to.code();
+        e
+    }
+
+    fn channel<T: Recordable>(topic: &str) -> ChannelDef {
+        ChannelDef {
+            topic: topic.into(),
+            schema_name: T::TYPE_NAME.into(),
+            schema: encode::schema::<T>(),
+        }
+    }
+
+    /// The frames of a session, as the camera rendered them: a tofu whose fingers close on it.
+    fn frames(graph: &Graph, n: usize) -> Vec<(FrameHeader, Vec<u8>)> {
+        let lib = world::objects::builtin();
+        let object = world::objects::find(&lib, "tofu_a").unwrap().1.clone();
+        let cfg = crate::lockstep::CellConfig::from_graph(graph, &object, grasp::Sensing::Both, 5)
+            .unwrap();
+        let (w, h) = (cfg.camera.width_px, cfg.camera.height_px);
+        let mut world = world::World::new(&cfg.world, &object);
+        let mut close = GripCommand::zeroed();
+        close.mode = GripMode::Close.code();
+        close.force_n = 1.5;
+        close.speed_rad_s = 1.0;
+        world.apply_grip(&close);
+        (0..n)
+            .map(|k| {
+                world.advance(33 * MS);
+                let scene = world.scene();
+                let mut pixels = vec![0u8; (w * 3 * h) as usize];
+                world::render::render(&scene, &mut pixels, w, h, w * 3, PixelFormat::Bgr8).unwrap();
+                let header = FrameHeader {
+                    stamp: Stamp {
+                        seq: k as u64 + 1,
+                        origin_ns: 100 * MS + k as u64 * 33 * MS,
+                        publish_ns: 103 * MS + k as u64 * 33 * MS,
+                        source: 2,
+                        epoch: 12,
+                    },
+                    frame_index: k as u64,
+                    width_px: w,
+                    height_px: h,
+                    stride_bytes: w * 3,
+                    pixel_format: PixelFormat::Bgr8.code(),
+                    ..FrameHeader::default()
+                };
+                (header, pixels)
+            })
+            .collect()
+    }
+
+    /// A session as the processes published it: tactile samples and the regulator's states,
+    /// frames and vision's indexes, phase events, computed here the way the slip and vision
+    /// processes compute them; the frames stored with `codec` (raw when `None`).
+    fn record(dir: &Path, codec: Option<ImageCodec>) -> (PathBuf, Vec<(FrameHeader, Vec<u8>)>) {
+        let (path, graph) = sim_cell();
+        let spec = |kind: &str| graph.processes.iter().find(|p| p.kind == kind).unwrap();
+        let slip_params: slip::SlipParams = graph.params(spec("slip")).unwrap();
+        let vision_params: vision::VisionParams = graph.params(spec("vision")).unwrap();
+        let phases = [
+            phase(1, Phase::Idle, Phase::Approach, 50 * MS + 17),
+            phase(2, Phase::Approach, Phase::Close, 300 * MS + 17),
+            phase(3, Phase::Close, Phase::Probe, 500 * MS + 17),
+            phase(4, Phase::Probe, Phase::Transport, 700 * MS + 17),
+        ];
+        // (publish_ns, channel, JSON)
+        let mut messages: Vec<(u64, usize, Vec<u8>)> = Vec::new();
+        let mut buf = Vec::new();
+        for p in &phases {
+            encode::encode(p, &mut buf);
+            messages.push((p.stamp.publish_ns, 1, buf.clone()));
+        }
+        // Samples every 10 ms with a slip-like shake in transport; the regulator's state of
+        // each, published 0.2 ms after its capture, with the phase events it had read.
+        let mut regulator = slip::Regulator::new(&slip_params).unwrap();
+        let mut next_phase = 0;
+        for k in 0..100u64 {
+            let origin = 60 * MS + k * 10 * MS;
+            let mut s = TactileSample::zeroed();
+            s.stamp = Stamp {
+                seq: k + 1,
+                origin_ns: origin,
+                publish_ns: origin + 50_000,
+                source: 4,
+                epoch: 13,
+            };
+            s.n_tactels = 2;
+            let t = k as f32 * 0.01;
+            s.force_n[0] = 1.0 + 0.3 * (t * 40.0).sin() * if t > 0.7 { 1.0 } else { 0.1 };
+            s.force_n[1] = 1.1 + 0.2 * (t * 55.0).cos();
+            let publish = origin + 200_000;
+            while next_phase < phases.len() && phases[next_phase].stamp.publish_ns < publish {
+                regulator.on_phase(&phases[next_phase], phases[next_phase].stamp.origin_ns);
+                next_phase += 1;
+            }
+            let mut state = regulator.step(&s, origin);
+            state.stamp.publish_ns = publish;
+            encode::encode(&s, &mut buf);
+            messages.push((s.stamp.publish_ns, 0, buf.clone()));
+            encode::encode(&state, &mut buf);
+            messages.push((publish, 2, buf.clone()));
+        }
+        // Frames every 33 ms and vision's indexes of each, published 5 ms after the frame.
+        let frames = frames(&graph, 30);
+        let mut vision = vision::Vision::new(&vision_params).unwrap();
+        let mut scratch = FrameScratch::default();
+        let mut packed = Vec::new();
+        let mut seen = 0;
+        for (header, pixels) in &frames {
+            let publish = header.stamp.publish_ns + 5 * MS;
+            let current = phases
+                .iter()
+                .rev()
+                .find(|p| p.stamp.publish_ns < publish)
+                .map_or(Phase::Idle, |p| Phase::try_from(p.to).unwrap());
+            let mat = vision::frame_view(header, pixels, &mut packed).unwrap();
+            let mut indexes = vision
+                .step(&mat, header, header.stamp.origin_ns, current)
+                .unwrap()
+                .indexes;
+            if indexes.hand_area_px > 0 && indexes.object_area_px > 0 {
+                seen += 1;
+            }
+            indexes.frame_seq = header.stamp.seq;
+            indexes.stamp.origin_ns = header.stamp.origin_ns;
+            indexes.stamp.publish_ns = publish;
+            match codec {
+                Some(c) => {
+                    encode::encode_compressed_frame(header, pixels, c, &mut scratch, &mut buf)
+                        .unwrap();
+                }
+                None => encode::encode_frame(header, pixels, &mut buf),
+            }
+            messages.push((header.stamp.publish_ns, 3, buf.clone()));
+            encode::encode(&indexes, &mut buf);
+            messages.push((publish, 4, buf.clone()));
+        }
+        assert!(
+            seen >= 20,
+            "vision sees hand and object in {seen} of 30 frames"
+        );
+        messages.sort_by_key(|m| m.0);
+        let frame_channel = match codec {
+            Some(_) => ChannelDef {
+                topic: service::CAMERA_FRAME.name.into(),
+                schema_name: encode::COMPRESSED_IMAGE.into(),
+                schema: encode::compressed_image_schema(),
+            },
+            None => ChannelDef {
+                topic: service::CAMERA_FRAME.name.into(),
+                schema_name: encode::RAW_IMAGE.into(),
+                schema: encode::raw_image_schema(),
+            },
+        };
+        let mut session = BTreeMap::new();
+        session.insert(
+            "frames".to_string(),
+            codec.map_or("raw", ImageCodec::format).to_string(),
+        );
+        let mut rec = Recording::new(
+            WriterOptions {
+                dir: dir.to_path_buf(),
+                name: "recorder".into(),
+                chunk_bytes: 64 * 1024,
+                zstd: true,
+                max_bytes: 0,
+                max_duration_ns: 0,
+            },
+            vec![
+                channel::<TactileSample>(service::TACTILE_SAMPLE.name),
+                channel::<PhaseEvent>(service::PHASE.name),
+                channel::<SlipState>(service::SLIP_STATE.name),
+                frame_channel,
+                channel::<VisionIndexes>(service::VISION_INDEXES.name),
+            ],
+            session,
+            std::fs::read(&path).unwrap(),
+        );
+        rec.open(0).unwrap();
+        for (i, (publish, c, data)) in messages.iter().enumerate() {
+            rec.write(*c, i as u64, *publish, *publish, data).unwrap();
+        }
+        let (file, _) = rec.close(&SessionStats::default()).unwrap().unwrap();
+        (file, frames)
+    }
+
+    fn replayed(file: &Path) -> ReplayReport {
+        replay(&ReplayArgs {
+            inputs: vec![file.to_path_buf()],
+            graph: None,
+            json: None,
+            no_vision: false,
+        })
+        .unwrap()
+    }
+
+    fn output<'r>(r: &'r ReplayReport, topic: &str) -> &'r OutputDiff {
+        r.outputs.iter().find(|o| o.topic == topic).unwrap()
+    }
+
+    #[test]
+    fn a_recording_with_png_frames_replays_slip_and_vision_bit_for_bit() {
+        let dir = tempfile::tempdir().unwrap();
+        let (file, frames) = record(dir.path(), Some(ImageCodec::Png { compression: 1 }));
+        // The frames decode to the camera's size and pixels.
+        let mut decoded = 0;
+        read::read_file(&file, |m| -> Result<()> {
+            if m.topic == service::CAMERA_FRAME.name {
+                assert_eq!(m.schema_name, encode::COMPRESSED_IMAGE);
+                let (header, pixels) = read::decode_frame(m)?;
+                let (h0, p0) = &frames[decoded];
+                assert_eq!((header.width_px, header.height_px), (320, 256));
+                assert_eq!(&header, h0);
+                assert!(pixels == *p0, "frame {decoded} is not the camera's");
+                decoded += 1;
+            }
+            Ok(())
+        })
+        .unwrap()
+        .unwrap();
+        assert_eq!(decoded, 30);
+
+        let r = replayed(&file);
+        assert_eq!(r.frames.as_deref(), Some("png"));
+        let slip = output(&r, service::SLIP_STATE.name);
+        assert_eq!(
+            (slip.recorded, slip.compared, slip.exact),
+            (100, 100, 100),
+            "{slip:#?}"
+        );
+        let vision = output(&r, service::VISION_INDEXES.name);
+        assert_eq!(
+            (
+                vision.recorded,
+                vision.compared,
+                vision.exact,
+                vision.missing_input
+            ),
+            (30, 30, 30, 0),
+            "{vision:#?}"
+        );
+        assert!(vision.fields.iter().all(|f| f.differing == 0));
+    }
+
+    #[test]
+    fn a_recording_with_jpeg_frames_replays_slip_exactly_and_vision_from_every_frame() {
+        let dir = tempfile::tempdir().unwrap();
+        let (file, _) = record(dir.path(), Some(ImageCodec::Jpeg { quality: 90 }));
+        let r = replayed(&file);
+        assert_eq!(r.frames.as_deref(), Some("jpeg"));
+        let slip = output(&r, service::SLIP_STATE.name);
+        assert_eq!((slip.compared, slip.exact), (100, 100), "{slip:#?}");
+        let vision = output(&r, service::VISION_INDEXES.name);
+        assert_eq!(
+            (vision.compared, vision.missing_input),
+            (30, 0),
+            "{vision:#?}"
+        );
+        eprintln!(
+            "jpeg 90: {} of {} vision indexes bit for bit; {:?}",
+            vision.exact,
+            vision.compared,
+            vision
+                .fields
+                .iter()
+                .map(|f| (f.field.as_str(), f.max_abs_diff, f.differing))
+                .collect::<Vec<_>>()
+        );
+    }
+
+    #[test]
+    fn a_recording_with_raw_frames_still_replays_bit_for_bit() {
+        let dir = tempfile::tempdir().unwrap();
+        let (file, _) = record(dir.path(), None);
+        let r = replayed(&file);
+        assert_eq!(r.frames.as_deref(), Some("raw"));
+        let slip = output(&r, service::SLIP_STATE.name);
+        assert_eq!((slip.compared, slip.exact), (100, 100));
+        let vision = output(&r, service::VISION_INDEXES.name);
+        assert_eq!((vision.compared, vision.exact), (30, 30), "{vision:#?}");
+    }
 }
