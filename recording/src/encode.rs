@@ -648,10 +648,11 @@ pub fn compressed_image_schema() -> Vec<u8> {
 ///
 /// This is the one encoder of frames for Foxglove: the recorder writes its output into MCAP
 /// files, and a live view can send the same bytes as a JSON message of a
-/// `foxglove.CompressedImage` channel. `scratch` keeps the buffers from one frame to the next;
-/// on a 320×256 bgr8 frame PNG level 1 takes a few milliseconds and JPEG about one, so call it
-/// off any loop that must not wait (the recorder runs it on a thread of its own). Returns the
-/// size of the PNG or JPEG data, bytes (before base64).
+/// `foxglove.CompressedImage` channel. `scratch` keeps the buffers from one frame to the next.
+/// On the 2-core development VM a 320×256 bgr8 frame of the simulated cell takes 0.3–0.5 ms as
+/// JPEG (quality 90, about 10 KB) and 6–8 ms as PNG (level 1, about 130 KB: its sensor noise
+/// does not compress), so call it off any loop that must not wait (the recorder runs it on a
+/// thread of its own). Returns the size of the PNG or JPEG data, bytes (before base64).
 pub fn encode_compressed_frame(
     header: &FrameHeader,
     pixels: &[u8],
