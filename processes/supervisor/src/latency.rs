@@ -255,7 +255,9 @@ impl Latencies {
     /// input (a re-published state derived from that input); a chain when its origin was seen
     /// on the chain's start.
     pub fn measure(&mut self, topic: usize, stamp: &Stamp, out: &mut Vec<Measured>) {
-        if !self.ends.get(topic).copied().unwrap_or(false) {
+        // An origin of 0 is a zeroed stamp (a state reset to its defaults, a first command
+        // before any sensor data): it derives from nothing and matches nothing.
+        if !self.ends.get(topic).copied().unwrap_or(false) || stamp.origin_ns == 0 {
             return;
         }
         let key = (stamp.source, stamp.origin_ns);
@@ -461,6 +463,10 @@ state_age = "15 ms"
         assert_eq!((m[0].kind, m[0].latency_ns), (Span::State, MS));
         assert_eq!(l.hop(0).count(), 22);
         assert_eq!(l.state(0).count(), 4);
+        // A zeroed stamp (origin 0: a state reset to its defaults) matches nothing, however
+        // long ago the driver sent a zeroed command of its own.
+        l.observe(ping, &stamp(0, 0, 1));
+        assert!(l.observe(pong, &stamp(1, 0, 400 * MS)).is_empty());
     }
 
     #[test]
