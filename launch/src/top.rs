@@ -219,6 +219,7 @@ impl Model {
     }
 
     /// A message of `topic` with this stamp: counts for its rate, ends hops and chains.
+    #[cfg(test)]
     pub fn message(&mut self, topic: &Topic, stamp: &Stamp) {
         self.messages(&[(*topic, *stamp)]);
     }
