@@ -633,6 +633,21 @@ fn slip_spike() -> Row {
         p.phases
     );
     p.stop();
+    // The budgets hold in a quiet run; the fault's own lateness is still counted: the slip
+    // step that spun broke its deadline (the samples that queued meanwhile are older than
+    // slip's max_age and refused, so no late slip state comes of them).
+    let summary = p.cell.summary("run");
+    let slip = summary["processes"]
+        .as_array()
+        .and_then(|ps| ps.iter().find(|x| x["name"] == "slip"))
+        .cloned()
+        .unwrap_or_default();
+    assert!(
+        slip["deadline_misses"].as_u64().unwrap_or(0) >= 1
+            && summary["violations"].as_u64() >= Some(1),
+        "the spike is not counted: slip {slip}; {} violations",
+        summary["violations"]
+    );
     eprintln!("spike: slip states paused {gap_ms:.1} ms");
     SPIKE_GAP_MS.store((gap_ms * 10.0) as u64, Ordering::Relaxed);
     let mut row = p.row(
