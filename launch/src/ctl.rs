@@ -7,7 +7,6 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Result, anyhow, bail};
 use clap::{Args, ValueEnum};
-use iceoryx2::prelude::*;
 use runtime::Node;
 use runtime::graph::Graph;
 use shm_types::{CtlCommand, CtlReply, CtlRequest, service};
@@ -76,10 +75,7 @@ pub struct Answer {
 pub fn send(prefix: &str, verb: Verb, confirm: bool, timeout: Duration) -> Result<Answer> {
     let node = Node::open(prefix, "deftgrip-ctl", 997)?;
     let name = service::ctl_name(prefix);
-    let service_name: ServiceName = name
-        .as_str()
-        .try_into()
-        .map_err(|e| anyhow!("service name {name}: {e:?}"))?;
+    let service_name = node.ctl_service_name()?;
     let service = node
         .iceoryx()
         .service_builder(&service_name)

@@ -392,16 +392,22 @@ pub fn encode_frame(header: &FrameHeader, pixels: &[u8], out: &mut Vec<u8>) {
         "dropped": header.dropped,
         "header_raw": BASE64.encode(bytemuck::bytes_of(header)),
     });
-    let _ = serde_json::to_writer(&mut *out, &head);
+    write_with_data(out, &head, pixels);
+}
+
+/// Writes the JSON object `head` into `out` with one more field, `data`: `bytes` in base64,
+/// encoded straight into `out` (a frame's megabyte never goes through a `String`).
+fn write_with_data(out: &mut Vec<u8>, head: &Value, bytes: &[u8]) {
+    let _ = serde_json::to_writer(&mut *out, head);
     // Replace the closing brace with the data field.
     out.pop();
     out.extend_from_slice(b",\"data\":\"");
     let start = out.len();
     out.resize(
-        start + base64::encoded_len(pixels.len(), true).unwrap_or(0),
+        start + base64::encoded_len(bytes.len(), true).unwrap_or(0),
         0,
     );
-    let written = BASE64.encode_slice(pixels, &mut out[start..]).unwrap_or(0);
+    let written = BASE64.encode_slice(bytes, &mut out[start..]).unwrap_or(0);
     out.truncate(start + written);
     out.extend_from_slice(b"\"}");
 }
@@ -676,17 +682,7 @@ pub fn encode_compressed_frame(
         "dropped": header.dropped,
         "header_raw": BASE64.encode(bytemuck::bytes_of(header)),
     });
-    let _ = serde_json::to_writer(&mut *out, &head);
-    out.pop();
-    out.extend_from_slice(b",\"data\":\"");
-    let start = out.len();
-    out.resize(
-        start + base64::encoded_len(data.len(), true).unwrap_or(0),
-        0,
-    );
-    let written = BASE64.encode_slice(data, &mut out[start..]).unwrap_or(0);
-    out.truncate(start + written);
-    out.extend_from_slice(b"\"}");
+    write_with_data(out, &head, data);
     Ok(data.len())
 }
 

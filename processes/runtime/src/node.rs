@@ -128,6 +128,16 @@ impl Node {
             source,
         })
     }
+
+    /// The iceoryx2 name of this graph's `deftgrip ctl` request-response service
+    /// ([`service::CTL`]).
+    pub fn ctl_service_name(&self) -> Result<ServiceName, OpenError> {
+        let full = service::ctl_name(&self.prefix);
+        ServiceName::new(&full).map_err(|source| OpenError::Name {
+            service: full,
+            source,
+        })
+    }
 }
 
 /// How many samples a subscriber of `topic` keeps before the oldest is overwritten.

@@ -44,10 +44,7 @@ impl CtlServer {
     /// Creates the service of `node`'s graph; `deftgrip` is the command's executable.
     pub fn open(node: &Node, deftgrip: &Path) -> Result<Self> {
         let name = service::ctl_name(node.prefix());
-        let service_name: ServiceName = name
-            .as_str()
-            .try_into()
-            .map_err(|e| anyhow!("service name {name}: {e:?}"))?;
+        let service_name = node.ctl_service_name()?;
         let service = node
             .iceoryx()
             .service_builder(&service_name)
