@@ -290,8 +290,25 @@ code_enum! {
         Range = 4,
         /// An enum code that names no variant.
         BadCode = 5,
+        /// An `origin_ns` later than the receiver's clock (plus a small tolerance): every
+        /// process of a graph stamps from the same `CLOCK_MONOTONIC`, so a stamp from the
+        /// future is forged or corrupt, and would never turn stale.
+        Future = 6,
+        /// A sequence number more than the input's bound ahead of the last one accepted from
+        /// its publisher: accepting it would lock the real publisher out (every later seq
+        /// would look repeated).
+        Jump = 7,
+        /// Published by a process that is not the graph's producer of the topic (a stranger on
+        /// the service, a stale process of an earlier run, a stamp naming another publisher).
+        Foreign = 8,
     }
 }
+
+impl RejectReason {
+    /// How many reasons there are (the length of [`crate::Health::rejected`]).
+    pub const COUNT: usize = 9;
+}
+const _: () = assert!(RejectReason::ALL.len() == RejectReason::COUNT);
 
 code_enum! {
     /// What a [`crate::BudgetViolation`] is about.

@@ -435,7 +435,7 @@ const _: () = assert!(size_of::<Heartbeat>() == 48 && align_of::<Heartbeat>() ==
 /// Counters and timings of a process, published about once a second.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Pod, Zeroable, ZeroCopySend)]
-#[type_name("deftgrip.Health.v1")]
+#[type_name("deftgrip.Health.v2")]
 pub struct Health {
     /// `origin_ns` is the time the report was made.
     pub stamp: Stamp,
@@ -448,7 +448,7 @@ pub struct Health {
     /// 99th percentile of release lateness, nanoseconds.
     pub lateness_p99_ns: u64,
     /// Rejected inputs per [`crate::RejectReason`] code (index = code).
-    pub rejected: [u32; 6],
+    pub rejected: [u32; crate::RejectReason::COUNT],
     /// Sequence gaps seen on inputs (messages lost upstream; counted, not rejected).
     pub seq_gaps: u32,
     /// Process-specific stage timings of the last step, nanoseconds (vision: HSV, threshold,
@@ -460,8 +460,10 @@ pub struct Health {
     pub rt_priority: i32,
     /// Bit 0 memory locked (mlockall granted).
     pub rt_flags: u32,
+    /// Zero; keeps the layout free of padding.
+    pub reserved: u32,
 }
-const _: () = assert!(size_of::<Health>() == 136 && align_of::<Health>() == 8);
+const _: () = assert!(size_of::<Health>() == 152 && align_of::<Health>() == 8);
 
 /// A latency budget or deadline broken, published by the supervisor.
 #[repr(C)]

@@ -102,7 +102,7 @@ registry! {$
     plain PhaseEvent = "deftgrip.PhaseEvent.v1";
     plain GripDecision = "deftgrip.GripDecision.v1";
     plain Heartbeat = "deftgrip.Heartbeat.v1";
-    plain Health = "deftgrip.Health.v1";
+    plain Health = "deftgrip.Health.v2";
     plain BudgetViolation = "deftgrip.BudgetViolation.v1";
     sealed SafetyOrder = "deftgrip.SafetyOrder.v1";
     plain WorldTruth = "deftgrip.WorldTruth.v1";

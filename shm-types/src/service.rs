@@ -78,7 +78,7 @@ topics! {
         "simulated cell: simulated arm pose and progress";
     HEARTBEAT = "graph/heartbeat", msg("deftgrip.Heartbeat.v1"), false,
         "liveness from inside every process loop";
-    HEALTH = "graph/health", msg("deftgrip.Health.v1"), false,
+    HEALTH = "graph/health", msg("deftgrip.Health.v2"), false,
         "counters and timings of every process";
     VIOLATION = "supervisor/violation", msg("deftgrip.BudgetViolation.v1"), false,
         "budgets and deadlines broken";

@@ -109,3 +109,67 @@ fn a_command_service_admits_exactly_one_publisher() {
     let err = second.expect_err("a second publisher on a command service must be refused");
     assert!(err.to_string().contains("grasp/grip_command"), "{err}");
 }
+
+/// The child's side of [`only_the_graphs_processes_are_heard`]: publishes `n` samples on the
+/// prefix in `DG_ADMISSION_PREFIX`, then waits for the parent to read them.
+#[test]
+fn admission_child_publisher() {
+    let Ok(prefix) = std::env::var("DG_ADMISSION_PREFIX") else {
+        return; // run as a plain test: nothing to do
+    };
+    let node = Node::open(&prefix, "stranger", 8).unwrap();
+    let mut out: Output<TactileSample> = Output::new(&node, service::TACTILE_SAMPLE).unwrap();
+    // Wait until both of the parent's inputs are connected.
+    let deadline = std::time::Instant::now() + Duration::from_secs(20);
+    while out.subscribers() < 2 && std::time::Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    for seq in 1..=10 {
+        out.send(sample(seq, monotonic_ns(), 1.0)).unwrap();
+    }
+    println!("SENT");
+    // Stay listed as the publisher while the parent reads.
+    let mut line = String::new();
+    let _ = std::io::stdin().read_line(&mut line);
+}
+
+#[test]
+fn only_the_graphs_processes_are_heard() {
+    use runtime::Admission;
+    use std::io::{BufRead, Write};
+    let prefix = format!("admit_{}", std::process::id());
+    let _files = runtime::node::GraphFilesGuard(prefix.clone());
+    let node = Node::open(&prefix, "consumer", 6).unwrap();
+    // As a graph process: the test's child is neither its parent nor its sibling.
+    let graph: Input<TactileSample> =
+        Input::admitting(&node, service::TACTILE_SAMPLE, None, Admission::Graph).unwrap();
+    // As the supervisor: its children are its graph.
+    let supervisor: Input<TactileSample> =
+        Input::admitting(&node, service::TACTILE_SAMPLE, None, Admission::Children).unwrap();
+    let mut child = std::process::Command::new(std::env::current_exe().unwrap())
+        .args(["--exact", "admission_child_publisher", "--nocapture"])
+        .env("DG_ADMISSION_PREFIX", &prefix)
+        .stdin(std::process::Stdio::piped())
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut lines = std::io::BufReader::new(child.stdout.take().unwrap()).lines();
+    let sent = lines.by_ref().map_while(Result::ok).any(|l| l.contains("SENT"));
+    assert!(sent, "the child publisher never sent");
+    let mut heard_by_supervisor = Vec::new();
+    while let Some((s, pid)) = supervisor.receive_from(monotonic_ns()).unwrap() {
+        assert_eq!(pid, child.id(), "the publisher's process is known");
+        heard_by_supervisor.push(s.stamp.seq);
+    }
+    while graph.receive(monotonic_ns()).unwrap().is_some() {
+        panic!("a graph input took a stranger's sample");
+    }
+    let _ = child.stdin.take().unwrap().write_all(b"\n");
+    lines.for_each(drop); // the child's test report, to its end
+    assert!(child.wait().unwrap().success());
+    assert_eq!(heard_by_supervisor, (1..=10).collect::<Vec<u64>>());
+    let c = graph.counts();
+    assert_eq!(c.rejected(RejectReason::Foreign), 10);
+    assert_eq!(c.accepted, 0);
+    assert_eq!(supervisor.counts().rejected_total(), 0);
+}

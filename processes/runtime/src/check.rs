@@ -2,11 +2,34 @@
 //! NaN/Inf, for a repeated sequence number, and for its age against the input's `max_age`.
 //! A rejected message is counted and never handed to the process; sequence gaps are counted
 //! (something upstream was lost) but the message is used.
+//!
+//! Two bounds keep a forged or corrupt stamp from doing lasting harm. An `origin_ns` later than
+//! the receiver's clock by more than [`FUTURE_TOLERANCE_NS`] is rejected (`Future`): every
+//! process of a graph stamps from one `CLOCK_MONOTONIC`, and such a stamp would never turn
+//! stale. A sequence number more than [`MAX_SEQ_JUMP`] ahead of the last one accepted from its
+//! publisher is rejected (`Jump`) without moving the sequence, so one message with
+//! `seq = u64::MAX` cannot make every later message of the real publisher look repeated. A
+//! publisher that really jumped is followed again after [`JUMP_RESYNC`] jumps in a row.
 
 use shm_types::{Message, RejectReason, Stamp};
 
 /// Publishers one input tells apart (heartbeats have one per process).
 const MAX_SOURCES: usize = 32;
+
+/// How far an `origin_ns` may lie ahead of the receiver's clock: one clock for the whole graph,
+/// so only the few microseconds between a publisher's stamp and the receiver's reading of its
+/// clock, taken in the other order on another core, are legitimate.
+pub const FUTURE_TOLERANCE_NS: u64 = 1_000_000;
+
+/// The largest sequence step accepted from one publisher instance. Losses larger than this do
+/// not happen on one service (a subscriber's buffer holds at most 64 samples); 2^24 is 4.6 h of
+/// a 1 kHz topic.
+pub const MAX_SEQ_JUMP: u64 = 1 << 24;
+
+/// Jumps in a row from one publisher, with no accepted message between them, after which its
+/// new sequence is followed. A forger's single jump is rejected while the real publisher goes
+/// on; a real publisher that jumped (a counter reset by hand) is back after this many messages.
+pub const JUMP_RESYNC: u32 = 8;
 
 /// Counters of one input.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -14,7 +37,7 @@ pub struct InputCounts {
     /// Messages handed to the process.
     pub accepted: u64,
     /// Rejected, per [`RejectReason`] code.
-    pub rejected: [u64; 6],
+    pub rejected: [u64; RejectReason::COUNT],
     /// Messages missing between two accepted ones (sum of gap sizes).
     pub gaps: u64,
 }
@@ -54,6 +77,8 @@ struct SourceSeq {
     source: u32,
     epoch: u32,
     last_seq: u64,
+    /// Jumps in a row since the last accepted message.
+    jumps: u32,
 }
 
 /// The checks of one input. Fixed size, no allocation: it runs inside realtime steps.
@@ -118,23 +143,26 @@ impl InputCheck {
     }
 
     fn sequence_and_age(&mut self, stamp: &Stamp, now_ns: u64) -> Result<(), RejectReason> {
+        if stamp.origin_ns > now_ns.saturating_add(FUTURE_TOLERANCE_NS) {
+            return Err(RejectReason::Future);
+        }
         if let Some(max_age) = self.max_age_ns {
             let age = now_ns.saturating_sub(stamp.origin_ns);
             if age > max_age {
                 // A stale message still advances the sequence: a later fresh one is no gap.
-                self.advance(stamp);
-                return Err(RejectReason::Stale);
+                // A stale jump does not: it is rejected as a jump.
+                return match self.advance(stamp) {
+                    Err(RejectReason::Jump) => Err(RejectReason::Jump),
+                    _ => Err(RejectReason::Stale),
+                };
             }
         }
-        if self.advance(stamp) {
-            Ok(())
-        } else {
-            Err(RejectReason::Repeat)
-        }
+        self.advance(stamp)
     }
 
-    /// Records `stamp.seq` for its publisher; `false` when it is not newer than the last.
-    fn advance(&mut self, stamp: &Stamp) -> bool {
+    /// Records `stamp.seq` for its publisher: `Repeat` when it is not newer than the last,
+    /// `Jump` when it is more than [`MAX_SEQ_JUMP`] ahead (and the last is kept).
+    fn advance(&mut self, stamp: &Stamp) -> Result<(), RejectReason> {
         let slot = match self.sources[..self.n_sources]
             .iter()
             .position(|s| s.source == stamp.source)
@@ -146,6 +174,7 @@ impl InputCheck {
                     source: stamp.source,
                     epoch: stamp.epoch,
                     last_seq: 0,
+                    jumps: 0,
                 };
                 self.n_sources - 1
             }
@@ -159,16 +188,30 @@ impl InputCheck {
                 source: stamp.source,
                 epoch: stamp.epoch,
                 last_seq: 0,
+                jumps: 0,
             };
         }
         if stamp.seq <= s.last_seq {
-            return false;
+            return Err(RejectReason::Repeat);
+        }
+        // The first message of an instance starts anywhere (a subscriber joins late); after
+        // that the sequence moves by bounded steps.
+        if s.last_seq != 0 && stamp.seq - s.last_seq > MAX_SEQ_JUMP {
+            s.jumps += 1;
+            if s.jumps < JUMP_RESYNC {
+                return Err(RejectReason::Jump);
+            }
+            // The publisher really moved on: follow it, and count no gap for the jump.
+            s.jumps = 0;
+            s.last_seq = stamp.seq;
+            return Ok(());
         }
         if s.last_seq != 0 && stamp.seq > s.last_seq + 1 {
             self.counts.gaps += stamp.seq - s.last_seq - 1;
         }
+        s.jumps = 0;
         s.last_seq = stamp.seq;
-        true
+        Ok(())
     }
 }
 
@@ -264,6 +307,73 @@ mod tests {
         restarted.stamp.epoch = 78;
         restarted.seal();
         assert_eq!(c.check(&restarted, 0), Ok(()));
+    }
+
+    #[test]
+    fn an_origin_in_the_future_is_rejected_and_a_late_sample_still_turns_stale() {
+        let mut c = InputCheck::new(Some(Duration::from_millis(20)));
+        let now = 1_000 * MS;
+        // One hour ahead: never stale by age, so only the future check can catch it.
+        assert_eq!(
+            c.check(&sample(1, now + 3_600_000 * MS), now),
+            Err(RejectReason::Future)
+        );
+        assert_eq!(
+            c.check(&sample(2, now + FUTURE_TOLERANCE_NS), now),
+            Ok(()),
+            "within the tolerance a stamp read on another core is fresh"
+        );
+        assert_eq!(
+            c.check(&sample(3, now + 2 * MS), now),
+            Err(RejectReason::Future)
+        );
+        // Without a max_age the future check still holds.
+        let mut unbounded = InputCheck::new(None);
+        assert_eq!(
+            unbounded.check(&sample(1, u64::MAX), now),
+            Err(RejectReason::Future)
+        );
+        assert_eq!(c.counts().rejected(RejectReason::Future), 2);
+    }
+
+    #[test]
+    fn a_forged_seq_of_u64_max_does_not_lock_the_real_publisher_out() {
+        let mut c = InputCheck::new(None);
+        assert_eq!(c.check(&sample(10, 0), 0), Ok(()));
+        assert_eq!(c.check(&sample(u64::MAX, 0), 0), Err(RejectReason::Jump));
+        // The real publisher goes on where it was, and every one of its messages is taken.
+        for seq in 11..=40 {
+            assert_eq!(c.check(&sample(seq, 0), 0), Ok(()), "seq {seq}");
+            // The forger keeps trying between them: never more than one jump in a row.
+            assert_eq!(
+                c.check(&sample(u64::MAX - seq, 0), 0),
+                Err(RejectReason::Jump)
+            );
+        }
+        assert_eq!(c.counts().accepted, 31);
+        assert_eq!(c.counts().rejected(RejectReason::Jump), 31);
+        assert_eq!(c.counts().gaps, 0, "a rejected jump is no gap");
+    }
+
+    #[test]
+    fn a_step_at_the_bound_is_a_gap_and_a_real_jump_is_followed_after_the_resync_count() {
+        let mut c = InputCheck::new(None);
+        assert_eq!(c.check(&sample(1, 0), 0), Ok(()));
+        assert_eq!(c.check(&sample(1 + MAX_SEQ_JUMP, 0), 0), Ok(()));
+        assert_eq!(c.counts().gaps, MAX_SEQ_JUMP - 1);
+        let base = 1 + MAX_SEQ_JUMP;
+        let far = base + 10 * MAX_SEQ_JUMP;
+        for k in 0..u64::from(JUMP_RESYNC) - 1 {
+            assert_eq!(c.check(&sample(far + k, 0), 0), Err(RejectReason::Jump));
+        }
+        let resync = far + u64::from(JUMP_RESYNC) - 1;
+        assert_eq!(
+            c.check(&sample(resync, 0), 0),
+            Ok(()),
+            "followed after the count"
+        );
+        assert_eq!(c.check(&sample(resync + 1, 0), 0), Ok(()));
+        assert_eq!(c.check(&sample(base + 1, 0), 0), Err(RejectReason::Repeat));
     }
 
     #[test]

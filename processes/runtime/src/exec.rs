@@ -20,6 +20,7 @@ use iceoryx2::prelude::ZeroCopySend;
 use shm_types::service::{Payload, Topic};
 use shm_types::{FrameHeader, Message, RejectReason};
 
+use crate::admission::Admission;
 use crate::contract::{FrameRef, Inbox, Outbox, PortError, Process, StepError, Wake};
 use crate::cycle::{Flow, loop_stats, run_periodic, run_triggered};
 use crate::liveness::Liveness;
@@ -178,12 +179,12 @@ fn open_input(
     if topic.payload == Payload::Frame {
         return Ok(Box::new(FramePort {
             topic,
-            input: FrameInput::new(node, topic, max_age)?,
+            input: FrameInput::admitting(node, topic, max_age, Admission::Graph)?,
         }));
     }
     let name = message_type(&topic)?;
     shm_types::with_message_type!(name, T => {
-        Ok(Box::new(Input::<T>::new(node, topic, max_age)?) as Box<dyn AnyInput>)
+        Ok(Box::new(Input::<T>::admitting(node, topic, max_age, Admission::Graph)?) as Box<dyn AnyInput>)
     }, else Err(OpenError::UnknownType {
         service: topic.name.to_string(),
         type_name: name,

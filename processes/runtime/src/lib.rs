@@ -8,6 +8,7 @@
 
 #![allow(unsafe_code)] // libc calls (clock, scheduler, kill) and the frame loan; each has a SAFETY note.
 
+pub mod admission;
 pub mod check;
 pub mod clock;
 pub mod cycle;
@@ -26,6 +27,7 @@ pub mod stats;
 /// `runtime::contract::Process`, `runtime::graph::Graph`.
 pub use ::contract;
 pub use ::contract::{duration, graph};
+pub use admission::Admission;
 pub use check::{InputCheck, InputCounts};
 pub use clock::monotonic_ns;
 pub use cycle::{Exit, Flow, LoopStats, Tick, run_periodic, run_triggered};

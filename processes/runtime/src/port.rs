@@ -17,6 +17,7 @@ use iceoryx2::service::builder::publish_subscribe::{
 use shm_types::service::{Payload, Topic};
 use shm_types::{FrameHeader, Message, RejectReason, Stamp};
 
+use crate::admission::{Admission, Gate, publisher_pid};
 use crate::check::{InputCheck, InputCounts};
 use crate::clock::monotonic_ns;
 use crate::error::{OpenError, ReceiveError, SendError};
@@ -310,16 +311,29 @@ pub struct Input<T: Message + ZeroCopySend> {
     // Interior mutability so that the listener can stay attached to a WaitSet (a shared
     // borrow) while the loop receives.
     check: RefCell<InputCheck>,
+    gate: RefCell<Gate>,
     topic: Topic,
 }
 
 impl<T: Message + ZeroCopySend> Input<T> {
     /// Opens (or creates) the service and subscribes; messages older than `max_age` are
-    /// rejected.
+    /// rejected. Anyone's messages are taken: for observers; a graph process's inputs use
+    /// [`Input::admitting`].
     pub fn new(
         node: &Node,
         topic: Topic,
         max_age: Option<core::time::Duration>,
+    ) -> Result<Self, OpenError> {
+        Self::admitting(node, topic, max_age, Admission::Any)
+    }
+
+    /// [`Input::new`], taking only the messages of publishers `admission` lets in; the others
+    /// are rejected as [`RejectReason::Foreign`] before any other check.
+    pub fn admitting(
+        node: &Node,
+        topic: Topic,
+        max_age: Option<core::time::Duration>,
+        admission: Admission,
     ) -> Result<Self, OpenError> {
         check_type::<T>(node, &topic)?;
         let service = pubsub::<T>(node, &topic)?;
@@ -337,6 +351,7 @@ impl<T: Message + ZeroCopySend> Input<T> {
             subscriber,
             listener,
             check: RefCell::new(InputCheck::new(max_age)),
+            gate: RefCell::new(Gate::new(admission)),
             topic,
         })
     }
@@ -359,6 +374,12 @@ impl<T: Message + ZeroCopySend> Input<T> {
 
     /// The next message that passes every check, rejected ones counted on the way.
     pub fn receive(&self, now_ns: u64) -> Result<Option<T>, ReceiveError> {
+        Ok(self.receive_from(now_ns)?.map(|(msg, _)| msg))
+    }
+
+    /// [`Input::receive`], with the process id of the message's publisher (0 when the input
+    /// admits anyone and did not look it up).
+    pub fn receive_from(&self, now_ns: u64) -> Result<Option<(T, u32)>, ReceiveError> {
         loop {
             let sample = self
                 .subscriber
@@ -370,9 +391,16 @@ impl<T: Message + ZeroCopySend> Input<T> {
             let Some(sample) = sample else {
                 return Ok(None);
             };
+            let publisher = sample.header().publisher_id().value();
+            let Some(pid) = self.gate.borrow_mut().admit(publisher, |id| {
+                publisher_pid(self.service.dynamic_config(), id)
+            }) else {
+                self.check.borrow_mut().reject(RejectReason::Foreign);
+                continue;
+            };
             let msg = *sample.payload();
             if self.check.borrow_mut().check(&msg, now_ns).is_ok() {
-                return Ok(Some(msg));
+                return Ok(Some((msg, pid)));
             }
         }
     }
@@ -499,17 +527,29 @@ pub type Frame = Sample<Ipc, [u8], FrameHeader>;
 /// Receives camera frames, always the newest one, never a backlog.
 #[derive(Debug)]
 pub struct FrameInput {
+    service: FrameFactory,
     subscriber: Subscriber<Ipc, [u8], FrameHeader>,
     listener: Listener<Ipc>,
     check: RefCell<InputCheck>,
+    gate: RefCell<Gate>,
 }
 
 impl FrameInput {
-    /// Subscribes to the frame service.
+    /// Subscribes to the frame service, taking anyone's frames (observers).
     pub fn new(
         node: &Node,
         topic: Topic,
         max_age: Option<core::time::Duration>,
+    ) -> Result<Self, OpenError> {
+        Self::admitting(node, topic, max_age, Admission::Any)
+    }
+
+    /// [`FrameInput::new`], taking only the frames of publishers `admission` lets in.
+    pub fn admitting(
+        node: &Node,
+        topic: Topic,
+        max_age: Option<core::time::Duration>,
+        admission: Admission,
     ) -> Result<Self, OpenError> {
         if topic.payload != Payload::Frame {
             return Err(OpenError::MessageTopic {
@@ -527,9 +567,11 @@ impl FrameInput {
                 })?;
         let listener = listener(node, &topic)?;
         Ok(FrameInput {
+            service,
             subscriber,
             listener,
             check: RefCell::new(InputCheck::new(max_age)),
+            gate: RefCell::new(Gate::new(admission)),
         })
     }
 
@@ -555,7 +597,19 @@ impl FrameInput {
                 source,
             })?
         {
-            newest = Some(frame);
+            let publisher = frame.header().publisher_id().value();
+            let admitted = self
+                .gate
+                .borrow_mut()
+                .admit(publisher, |id| {
+                    publisher_pid(self.service.dynamic_config(), id)
+                })
+                .is_some();
+            if admitted {
+                newest = Some(frame);
+            } else {
+                self.check.borrow_mut().reject(RejectReason::Foreign);
+            }
         }
         match newest {
             Some(frame)

@@ -46,7 +46,7 @@ pub struct ProcessReport {
     /// Largest release lateness reported, µs.
     pub lateness_max_us: f64,
     /// Inputs it rejected, per `RejectReason` code.
-    pub rejected_inputs: [u32; 6],
+    pub rejected_inputs: [u32; shm_types::RejectReason::COUNT],
     /// CPU asked for.
     pub requested_cpu: Option<usize>,
     /// SCHED_FIFO priority asked for.
@@ -65,7 +65,7 @@ pub struct TopicReport {
     /// Messages seen.
     pub messages: u64,
     /// Refused by the supervisor's read, per `RejectReason` code.
-    pub rejected: [u64; 6],
+    pub rejected: [u64; shm_types::RejectReason::COUNT],
 }
 
 /// The summary of a run.
@@ -108,7 +108,9 @@ pub struct Summary {
     pub degraded: Vec<String>,
 }
 
-const REASONS: [&str; 6] = ["stale", "repeat", "nan", "crc", "range", "code"];
+const REASONS: [&str; shm_types::RejectReason::COUNT] = [
+    "stale", "repeat", "nan", "crc", "range", "code", "future", "jump", "foreign",
+];
 
 fn rejected_words(r: &[u64]) -> String {
     let parts: Vec<String> = r

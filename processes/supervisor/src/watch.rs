@@ -1,11 +1,13 @@
 //! The supervisor's read-only view of every topic: one subscriber per topic with the runtime's
 //! checks (no `max_age`: the supervisor measures age, it does not refuse it), the range checks
-//! of [`supervisor::plausible`], and the command services created before anyone else.
+//! of [`supervisor::plausible`], and the command services created before anyone else. Only the
+//! supervisor's own children are heard ([`Admission::Children`]); a heartbeat must come from
+//! the process it names, or it is refused as forged.
 
 use anyhow::{Result, anyhow, bail};
 use iceoryx2::prelude::*;
 use runtime::node::{MAX_NODES, MAX_SUBSCRIBERS, Node, buffer_size, max_publishers};
-use runtime::{FrameInput, Input};
+use runtime::{Admission, FrameInput, Input};
 use shm_types::service::{Payload, Topic};
 use shm_types::{GripDecision, Health, Heartbeat, Message, RejectReason};
 use supervisor::Observation;
@@ -20,14 +22,20 @@ pub trait Watch {
 struct Typed<T: Message + ZeroCopySend> {
     index: usize,
     input: Input<T>,
-    seen: [u64; 6],
+    seen: [u64; RejectReason::COUNT],
     wrap: fn(usize, &T) -> Option<Observation>,
+    /// Whether a message claims to be from another process than its publisher `pid`.
+    forged: fn(&T, u32) -> bool,
 }
 
 impl<T: Message + ZeroCopySend + Plausible> Watch for Typed<T> {
     fn drain(&mut self, now_ns: u64, out: &mut Vec<Observation>) {
         let mut range = 0;
-        while let Ok(Some(m)) = self.input.receive(now_ns) {
+        while let Ok(Some((m, pid))) = self.input.receive_from(now_ns) {
+            if (self.forged)(&m, pid) {
+                self.input.reject(RejectReason::Foreign);
+                continue;
+            }
             if !m.plausible() {
                 self.input.reject(RejectReason::Range);
                 range += 1;
@@ -78,11 +86,22 @@ fn typed<T: Message + ZeroCopySend + Plausible>(
     index: usize,
     wrap: fn(usize, &T) -> Option<Observation>,
 ) -> Result<Box<dyn Watch>> {
+    checked(node, topic, index, wrap, |_, _| false)
+}
+
+fn checked<T: Message + ZeroCopySend + Plausible>(
+    node: &Node,
+    topic: Topic,
+    index: usize,
+    wrap: fn(usize, &T) -> Option<Observation>,
+    forged: fn(&T, u32) -> bool,
+) -> Result<Box<dyn Watch>> {
     Ok(Box::new(Typed {
         index,
-        input: Input::<T>::new(node, topic, None)?,
-        seen: [0; 6],
+        input: Input::<T>::admitting(node, topic, None, Admission::Children)?,
+        seen: [0; RejectReason::COUNT],
         wrap,
+        forged,
     }))
 }
 
@@ -97,12 +116,20 @@ pub fn open_all(node: &Node, topics: &[Topic]) -> Result<Vec<Box<dyn Watch>>> {
         let w = match t.payload {
             Payload::Frame => Box::new(Frames {
                 index: i,
-                input: FrameInput::new(node, t, None)?,
+                input: FrameInput::admitting(node, t, None, Admission::Children)?,
             }) as Box<dyn Watch>,
             Payload::Message("deftgrip.Heartbeat.v1") => {
-                typed::<Heartbeat>(node, t, i, |_, h| Some(Observation::Heartbeat(*h)))?
+                // The process a heartbeat names must be the one that published it: a hang
+                // cannot be hidden by another process beating in its name.
+                checked::<Heartbeat>(
+                    node,
+                    t,
+                    i,
+                    |_, h| Some(Observation::Heartbeat(*h)),
+                    |h, publisher| h.pid != publisher,
+                )?
             }
-            Payload::Message("deftgrip.Health.v1") => {
+            Payload::Message("deftgrip.Health.v2") => {
                 typed::<Health>(node, t, i, |_, h| Some(Observation::Health(*h)))?
             }
             Payload::Message("deftgrip.GripDecision.v1") => {

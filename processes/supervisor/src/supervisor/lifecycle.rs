@@ -168,7 +168,7 @@ impl Supervisor {
             // A new instance counts from zero.
             p.health_pid = pid;
             p.misses_seen = 0;
-            p.rejected_seen = [0; 6];
+            p.rejected_seen = [0; RejectReason::COUNT];
         }
         let new_misses = h.deadline_misses.saturating_sub(p.misses_seen);
         p.misses_seen = h.deadline_misses;

@@ -211,7 +211,7 @@ struct Proc {
     health: Option<Health>,
     health_pid: u32,
     misses_seen: u64,
-    rejected_seen: [u32; 6],
+    rejected_seen: [u32; RejectReason::COUNT],
     deadline_misses: u64,
     threads: Vec<ThreadReport>,
     stop_sent: Option<u64>,
@@ -239,7 +239,7 @@ impl Proc {
             health: None,
             health_pid: 0,
             misses_seen: 0,
-            rejected_seen: [0; 6],
+            rejected_seen: [0; RejectReason::COUNT],
             deadline_misses: 0,
             threads: Vec::new(),
             stop_sent: None,
@@ -283,7 +283,7 @@ struct Cause {
 #[derive(Debug, Clone, Default, Serialize)]
 struct TopicStats {
     messages: u64,
-    rejected: [u64; 6],
+    rejected: [u64; RejectReason::COUNT],
     last_log_ns: Option<u64>,
 }
 
