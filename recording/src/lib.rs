@@ -15,11 +15,15 @@
 //! - [`read`]: reads a file (or what a SIGKILL left of one, up to its last complete chunk) back
 //!   into messages and frames (raw or compressed: both give the pixels as they crossed shared
 //!   memory).
+//! - [`limits`]: the largest frame, message, record and chunk a recording holds, and the
+//!   check of a frame header against the camera's limits: what a reader accepts before it
+//!   allocates.
 //! - [`stats`]: the losses counted per topic and per publisher from the sequence numbers.
 
 #![forbid(unsafe_code)]
 
 pub mod encode;
+pub mod limits;
 pub mod read;
 pub mod stats;
 pub mod writer;

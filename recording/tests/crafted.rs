@@ -1,0 +1,182 @@
+//! Crafted recordings: lengths that lie, sizes that disagree, records cut short. Each is
+//! refused with the file, the byte offset and the limit broken, before anything is allocated
+//! from the lie; a file cut off at the end is still read up to its last complete record.
+
+mod support;
+
+use std::path::{Path, PathBuf};
+
+use recording::read::{self, FileInfo, ReadError};
+use support::{Largest, op};
+
+#[global_allocator]
+static ALLOC: Largest = Largest::new();
+
+/// No single allocation of a crafted file's read may exceed this: the file itself is a few
+/// hundred bytes, and the largest buffer the reader makes for it is a copy of one of its
+/// records or a chunk's declared (and checked) contents.
+const SMALL_BYTES: usize = 1 << 20;
+
+fn write(dir: &Path, bytes: &[u8]) -> PathBuf {
+    let path = dir.join("crafted.mcap");
+    std::fs::write(&path, bytes).unwrap();
+    path
+}
+
+/// Reads `bytes` as a file, counting every message; the read's result and its largest
+/// allocation.
+fn read(bytes: &[u8]) -> (Result<(FileInfo, u64), ReadError>, usize) {
+    let dir = tempfile::tempdir().unwrap();
+    let path = write(dir.path(), bytes);
+    ALLOC.reset();
+    let mut n = 0u64;
+    let got = read::read_file(&path, |_| -> Result<(), ReadError> {
+        n += 1;
+        Ok(())
+    })
+    .map(|r| (r.unwrap(), n));
+    (got, ALLOC.get())
+}
+
+fn refused(bytes: &[u8]) -> String {
+    let (got, largest) = read(bytes);
+    let e = match got {
+        Ok((info, n)) => panic!("read {n} messages, stopped {:?}: not refused", info.stopped),
+        Err(e) => e.to_string(),
+    };
+    assert!(
+        largest < SMALL_BYTES,
+        "largest allocation {largest} bytes for a {}-byte file ({e})",
+        bytes.len()
+    );
+    e
+}
+
+/// The magic, the header, a metadata record declaring `len` bytes and 64 bytes after it.
+fn lying_record(len: u64) -> (Vec<u8>, usize) {
+    let mut f = support::file_start();
+    let offset = f.len();
+    f.extend(support::record_declaring(op::METADATA, len, &[0u8; 64]));
+    (f, offset)
+}
+
+#[test]
+fn a_record_length_of_2_pow_40_is_refused_with_its_offset_and_the_limit() {
+    let (f, offset) = lying_record(1 << 40);
+    let e = refused(&f);
+    assert!(e.contains("crafted.mcap"), "{e}");
+    assert!(e.contains(&format!("byte {offset}")), "{e}");
+    assert!(e.contains("1099511627776"), "{e}");
+    assert!(
+        e.contains(&recording::limits::MAX_RECORD_BYTES.to_string()),
+        "{e}"
+    );
+}
+
+#[test]
+fn a_record_length_of_2_pow_63_is_refused_with_its_offset_and_the_limit() {
+    let (f, offset) = lying_record(1 << 63);
+    let e = refused(&f);
+    assert!(e.contains(&format!("byte {offset}")), "{e}");
+    assert!(e.contains("9223372036854775808"), "{e}");
+}
+
+#[test]
+fn a_chunk_declaring_a_huge_uncompressed_size_is_refused_before_decompressing() {
+    let mut f = support::file_start();
+    let offset = f.len();
+    let inner = support::message(1, 1, 1, b"{}");
+    f.extend(support::chunk(
+        "zstd",
+        1 << 40,
+        &support::zstd_raw_frame(&inner, inner.len() as u8),
+    ));
+    let e = refused(&f);
+    assert!(e.contains(&format!("byte {offset}")), "{e}");
+    assert!(e.contains("1099511627776"), "{e}");
+}
+
+#[test]
+fn a_record_inside_a_zstd_chunk_declaring_2_pow_40_bytes_is_refused() {
+    let mut inner = support::record_declaring(op::MESSAGE, 1 << 40, &[0u8; 22]);
+    inner.truncate(31);
+    let mut f = support::file_start();
+    let offset = f.len();
+    f.extend(support::chunk(
+        "zstd",
+        inner.len() as u64,
+        &support::zstd_raw_frame(&inner, inner.len() as u8),
+    ));
+    let e = refused(&f);
+    assert!(e.contains(&format!("byte {offset}")), "{e}");
+}
+
+#[test]
+fn a_zstd_frame_whose_content_size_disagrees_with_its_chunk_is_refused() {
+    let mut inner = support::schema(1, "s", b"{}");
+    inner.extend(support::channel(1, 1, "t"));
+    inner.extend(support::message(1, 1, 1, b"{}"));
+    let mut f = support::file_start();
+    f.extend(support::chunk(
+        "zstd",
+        inner.len() as u64,
+        &support::zstd_raw_frame(&inner, inner.len() as u8 - 1),
+    ));
+    let e = refused(&f);
+    assert!(e.contains("zstd"), "{e}");
+    assert!(e.contains(&inner.len().to_string()), "{e}");
+}
+
+#[test]
+fn a_string_length_of_4_gib_in_a_schema_is_refused_before_it_is_reserved() {
+    let mut body = 1u16.to_le_bytes().to_vec();
+    body.extend(u32::MAX.to_le_bytes());
+    body.extend_from_slice(b"name");
+    let mut f = support::file_start();
+    let offset = f.len();
+    f.extend(support::record(op::SCHEMA, &body));
+    let e = refused(&f);
+    assert!(e.contains(&format!("byte {offset}")), "{e}");
+    assert!(e.contains("4294967295"), "{e}");
+}
+
+#[test]
+fn an_attachment_too_short_for_its_crc_is_refused_not_a_panic() {
+    // log time, create time, name, media type, data length: then no data and no CRC.
+    let mut body = Vec::new();
+    body.extend(0u64.to_le_bytes());
+    body.extend(0u64.to_le_bytes());
+    body.extend(support::string(b"graph.toml"));
+    body.extend(support::string(b"text/plain"));
+    body.extend(0u64.to_le_bytes());
+    let mut f = support::file_start();
+    f.extend(support::record(op::ATTACHMENT, &body));
+    let e = refused(&f);
+    assert!(e.contains("attachment"), "{e}");
+}
+
+#[test]
+fn a_message_on_a_channel_never_declared_is_refused() {
+    let mut f = support::file_start();
+    f.extend(support::message(7, 1, 1, b"{}"));
+    let e = refused(&f);
+    assert!(e.contains("channel 7"), "{e}");
+}
+
+#[test]
+fn a_file_cut_in_its_last_record_is_read_up_to_it_and_says_where() {
+    let mut f = support::file_start();
+    f.extend(support::schema(1, "s", b"{}"));
+    f.extend(support::channel(1, 1, "t"));
+    f.extend(support::message(1, 1, 1, b"{\"a\":1}"));
+    let cut_at = f.len();
+    f.extend(support::message(1, 2, 2, b"{\"a\":2}"));
+    f.truncate(f.len() - 3);
+    let (got, largest) = read(&f);
+    let (info, n) = got.unwrap();
+    assert_eq!(n, 1, "the complete message, not the cut one");
+    let why = info.stopped.unwrap();
+    assert!(why.contains(&format!("byte {cut_at}")), "{why}");
+    assert!(!info.complete);
+    assert!(largest < SMALL_BYTES, "{largest}");
+}
