@@ -2,9 +2,14 @@
 //! the `max_age` of each input, and the end-to-end budgets of chains. `docs/graph-file.md`
 //! documents the format; [`Graph::load`] parses and validates it and every error names the file,
 //! the line, the key and what would be accepted.
+//!
+//! A graph file is input that may come from anywhere: [`LIMITS`] bounds its size and its
+//! counts, names that end up in paths and service names follow [`crate::names`], and every
+//! check runs in time linear in the file.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, HashMap, HashSet};
 use std::fmt;
+use std::io::Read;
 use std::ops::Range;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -15,6 +20,34 @@ use shm_types::service::{self, Topic};
 use toml::Spanned;
 
 use crate::duration::parse_duration;
+use crate::names::{self, NAME_RULE, SERVICE_RULE, shown};
+
+/// Bounds of a graph file. A real cell has a dozen processes with a few inputs each in a file
+/// of about 15 kB; a file beyond any of these is refused before (size) or right after (counts)
+/// it is parsed, so no graph file can make `deftgrip check` or a process spend more than
+/// milliseconds on it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Limits {
+    /// Largest file, bytes.
+    pub file_bytes: usize,
+    /// Most `[[process]]` entries.
+    pub processes: usize,
+    /// Most `[[process.input]]` entries of one process.
+    pub inputs: usize,
+    /// Most `outputs` of one process, and most `feeds` of one input.
+    pub outputs: usize,
+    /// Most `[[chain]]` entries.
+    pub chains: usize,
+}
+
+/// The bounds every graph file is read with (`docs/graph-file.md`, "Limits").
+pub const LIMITS: Limits = Limits {
+    file_bytes: 1 << 20,
+    processes: 256,
+    inputs: 64,
+    outputs: 64,
+    chains: 256,
+};
 
 /// Process kinds a graph may name; kind `k` runs the binary `deftgrip-k`.
 pub const KINDS: &[&str] = &[
@@ -234,7 +267,7 @@ struct RawFile {
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
 struct RawGraph {
-    name: String,
+    name: Spanned<String>,
     prefix: Spanned<String>,
     #[serde(default)]
     require_rt: bool,
@@ -251,7 +284,7 @@ struct RawProcess {
     name: Spanned<String>,
     kind: Spanned<String>,
     #[serde(default)]
-    backend: String,
+    backend: Option<Spanned<String>>,
     cpu: Option<Spanned<i64>>,
     priority: Option<Spanned<i64>>,
     period: Option<Spanned<String>>,
@@ -277,7 +310,7 @@ struct RawInput {
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
 struct RawChain {
-    name: String,
+    name: Spanned<String>,
     from: Spanned<String>,
     to: Spanned<String>,
     budget: Spanned<String>,
@@ -312,15 +345,33 @@ impl Ctx<'_> {
     }
 
     fn topic(&self, s: &Spanned<String>, key: String) -> Result<Topic, ConfigError> {
-        service::find(s.get_ref()).ok_or_else(|| {
-            let known: Vec<&str> = service::ALL.iter().map(|t| t.name).collect();
+        let name = s.get_ref();
+        let known = || {
+            service::ALL
+                .iter()
+                .map(|t| t.name)
+                .collect::<Vec<_>>()
+                .join(", ")
+        };
+        if !names::valid_service_name(name) {
+            return Err(self.err(
+                Some(s.span()),
+                key,
+                format!(
+                    "{} is not a service name: a service name is {SERVICE_RULE}; known services: {}",
+                    shown(name),
+                    known()
+                ),
+            ));
+        }
+        service::find(name).ok_or_else(|| {
             self.err(
                 Some(s.span()),
                 key,
                 format!(
-                    "unknown service \"{}\"; known services: {}",
-                    s.get_ref(),
-                    known.join(", ")
+                    "unknown service {}; known services: {}",
+                    shown(name),
+                    known()
                 ),
             )
         })
@@ -329,46 +380,204 @@ impl Ctx<'_> {
     fn duration(&self, s: &Spanned<String>, key: String) -> Result<Duration, ConfigError> {
         parse_duration(s.get_ref()).map_err(|m| self.err(Some(s.span()), key, m))
     }
+
+    /// A duration that must be longer than zero: `what` says what it bounds.
+    fn positive(
+        &self,
+        s: &Spanned<String>,
+        key: String,
+        what: &str,
+    ) -> Result<Duration, ConfigError> {
+        let d = self.duration(s, key.clone())?;
+        if d.is_zero() {
+            return Err(self.err(
+                Some(s.span()),
+                key,
+                format!(
+                    "{} is zero, so {what}; give a duration above zero, e.g. \"50 ms\"",
+                    shown(s.get_ref())
+                ),
+            ));
+        }
+        Ok(d)
+    }
+}
+
+/// The message of a file above the size bound.
+fn too_large(bytes: u64, bound: usize) -> String {
+    format!(
+        "the file has {bytes} bytes or more, above the {bound} bytes a graph file may have (docs/graph-file.md, \"Limits\"; a real cell's graph has about 15 kB)"
+    )
+}
+
+/// Reads at most `bound` bytes of `path` as UTF-8 text; a larger file (or a device that never
+/// ends) is refused without reading more than `bound + 1` bytes.
+pub fn read_bounded(path: &Path, bound: usize) -> Result<String, ConfigError> {
+    let err = |message: String| ConfigError {
+        path: path.to_path_buf(),
+        line: 0,
+        column: 0,
+        key: String::new(),
+        message,
+    };
+    let file =
+        std::fs::File::open(path).map_err(|e| err(format!("cannot read the graph file: {e}")))?;
+    let mut bytes = Vec::new();
+    file.take(bound as u64 + 1)
+        .read_to_end(&mut bytes)
+        .map_err(|e| err(format!("cannot read the graph file: {e}")))?;
+    if bytes.len() > bound {
+        return Err(err(too_large(bytes.len() as u64, bound)));
+    }
+    String::from_utf8(bytes).map_err(|e| {
+        let valid = e.utf8_error().valid_up_to();
+        let text = String::from_utf8_lossy(&e.as_bytes()[..valid]);
+        let (line, column) = line_col(&text, valid);
+        ConfigError {
+            line,
+            column,
+            ..err("the graph file is not UTF-8 text (TOML is UTF-8)".into())
+        }
+    })
 }
 
 impl Graph {
+    /// The counts of `raw` against `limits`, before anything else is looked at.
+    fn check_counts(cx: &Ctx<'_>, raw: &RawFile, limits: &Limits) -> Result<(), ConfigError> {
+        let over = |span: Option<Range<usize>>, key: String, what: &str, n: usize, bound: usize| {
+            Err(cx.err(
+                span,
+                key,
+                format!(
+                    "{n} {what}, above the {bound} a graph file may have (docs/graph-file.md, \"Limits\")"
+                ),
+            ))
+        };
+        if raw.process.len() > limits.processes {
+            let span = raw.process.get(limits.processes).map(Spanned::span);
+            return over(
+                span,
+                "process".into(),
+                "processes",
+                raw.process.len(),
+                limits.processes,
+            );
+        }
+        if raw.chain.len() > limits.chains {
+            let span = Some(raw.chain[limits.chains].name.span());
+            return over(
+                span,
+                "chain".into(),
+                "chains",
+                raw.chain.len(),
+                limits.chains,
+            );
+        }
+        for (i, sp) in raw.process.iter().enumerate() {
+            let rp = sp.get_ref();
+            if rp.outputs.len() > limits.outputs {
+                let span = Some(rp.outputs[limits.outputs].span());
+                return over(
+                    span,
+                    format!("process[{i}].outputs"),
+                    "outputs",
+                    rp.outputs.len(),
+                    limits.outputs,
+                );
+            }
+            if rp.input.len() > limits.inputs {
+                let span = Some(rp.input[limits.inputs].service.span());
+                return over(
+                    span,
+                    format!("process[{i}].input"),
+                    "inputs",
+                    rp.input.len(),
+                    limits.inputs,
+                );
+            }
+            for (j, inp) in rp.input.iter().enumerate() {
+                if let Some(feeds) = &inp.feeds
+                    && feeds.len() > limits.outputs
+                {
+                    let span = Some(feeds[limits.outputs].span());
+                    return over(
+                        span,
+                        format!("process[{i}].input[{j}].feeds"),
+                        "feeds",
+                        feeds.len(),
+                        limits.outputs,
+                    );
+                }
+            }
+        }
+        Ok(())
+    }
+
     /// Reads, parses and validates a graph file. The prefix is taken from [`PREFIX_ENV`] when
     /// set, else from the file.
     pub fn load(path: &Path) -> Result<Graph, ConfigError> {
-        let source = std::fs::read_to_string(path).map_err(|e| ConfigError {
-            path: path.to_path_buf(),
-            line: 0,
-            column: 0,
-            key: String::new(),
-            message: format!("cannot read the graph file: {e}"),
-        })?;
+        let source = read_bounded(path, LIMITS.file_bytes)?;
         let env_prefix = std::env::var(PREFIX_ENV).ok();
         Self::parse(path, &source, env_prefix.as_deref(), available_cpus())
     }
 
-    /// Parses and validates `source` as if read from `path`, for a machine with `cpus` CPUs.
+    /// Parses and validates `source` as if read from `path`, for a machine with `cpus` CPUs,
+    /// within [`LIMITS`].
     pub fn parse(
         path: &Path,
         source: &str,
         prefix_override: Option<&str>,
         cpus: usize,
     ) -> Result<Graph, ConfigError> {
-        let cx = Ctx { path, source };
-        let raw: RawFile = parse_toml(path, source)?;
+        Self::parse_within(path, source, prefix_override, cpus, &LIMITS)
+    }
 
+    /// [`Graph::parse`] within other bounds than [`LIMITS`] (tests of the checks' cost on
+    /// graphs larger than a file may be).
+    pub fn parse_within(
+        path: &Path,
+        source: &str,
+        prefix_override: Option<&str>,
+        cpus: usize,
+        limits: &Limits,
+    ) -> Result<Graph, ConfigError> {
+        let cx = Ctx { path, source };
+        if source.len() > limits.file_bytes {
+            return Err(cx.err(None, "", too_large(source.len() as u64, limits.file_bytes)));
+        }
+        let raw: RawFile = parse_toml(path, source)?;
+        Self::check_counts(&cx, &raw, limits)?;
+
+        let name = raw.graph.name.get_ref();
+        if !names::valid_name(name) {
+            return Err(cx.err(
+                Some(raw.graph.name.span()),
+                "graph.name",
+                format!(
+                    "graph name {} is not accepted: use {NAME_RULE} (it names the run folder)",
+                    shown(name)
+                ),
+            ));
+        }
         let prefix = match prefix_override {
             Some(p) if !service::valid_prefix(p) => {
                 return Err(cx.err(None, PREFIX_ENV, format!(
-                    "prefix \"{p}\" from the environment is not valid: use 1–32 ASCII letters, digits, '_' or '-'"
+                    "prefix {} from the environment is not valid: use 1–32 ASCII letters, digits, '_' or '-'",
+                    shown(p)
                 )));
             }
             Some(p) => p.to_string(),
             None => {
                 let p = raw.graph.prefix.get_ref();
                 if !service::valid_prefix(p) {
-                    return Err(cx.err(Some(raw.graph.prefix.span()), "graph.prefix", format!(
-                        "prefix \"{p}\" is not valid: use 1–32 ASCII letters, digits, '_' or '-'"
-                    )));
+                    return Err(cx.err(
+                        Some(raw.graph.prefix.span()),
+                        "graph.prefix",
+                        format!(
+                            "prefix {} is not valid: use 1–32 ASCII letters, digits, '_' or '-'",
+                            shown(p)
+                        ),
+                    ));
                 }
                 p.clone()
             }
@@ -376,22 +585,25 @@ impl Graph {
 
         let mut processes = Vec::with_capacity(raw.process.len());
         for (i, sp) in raw.process.iter().enumerate() {
-            processes.push(Self::process(&cx, i, sp, cpus)?);
+            processes.push(Self::process(&cx, i, sp, cpus, limits)?);
         }
 
-        // Unique names.
+        // Unique names, in one pass: the first index of each name.
+        let mut first: HashMap<&str, usize> = HashMap::with_capacity(raw.process.len());
         for (i, p) in raw.process.iter().enumerate() {
             let name = p.get_ref().name.get_ref();
-            if raw.process[..i]
-                .iter()
-                .any(|q| q.get_ref().name.get_ref() == name)
-            {
+            if let Some(&j) = first.get(name.as_str()) {
+                let (line, _) = line_col(source, raw.process[j].get_ref().name.span().start);
                 return Err(cx.err(
                     Some(p.get_ref().name.span()),
                     format!("process[{i}].name"),
-                    format!("a second process is called \"{name}\"; process names must be unique"),
+                    format!(
+                        "a second process is called {} (process[{j}], line {line}, is the first); process names must be unique",
+                        shown(name)
+                    ),
                 ));
             }
+            first.insert(name, i);
         }
 
         // Publishers: one per command service; every input and chain end published by someone.
@@ -437,6 +649,17 @@ impl Graph {
 
         let mut chains = Vec::with_capacity(raw.chain.len());
         for (i, c) in raw.chain.iter().enumerate() {
+            if !names::valid_label(c.name.get_ref()) {
+                return Err(cx.err(
+                    Some(c.name.span()),
+                    format!("chain[{i}].name"),
+                    format!(
+                        "chain name {} is not accepted: use 1–{} characters without control characters",
+                        shown(c.name.get_ref()),
+                        names::LABEL_MAX
+                    ),
+                ));
+            }
             let from = cx.topic(&c.from, format!("chain[{i}].from"))?;
             let to = cx.topic(&c.to, format!("chain[{i}].to"))?;
             for (end, t, s) in [("from", from, &c.from), ("to", to, &c.to)] {
@@ -454,7 +677,7 @@ impl Graph {
                 ));
             }
             chains.push(ChainSpec {
-                name: c.name.clone(),
+                name: c.name.get_ref().clone(),
                 from,
                 to,
                 budget,
@@ -464,7 +687,7 @@ impl Graph {
 
         Ok(Graph {
             path: path.to_path_buf(),
-            name: raw.graph.name,
+            name: raw.graph.name.into_inner(),
             prefix,
             require_rt: raw.graph.require_rt,
             lock_memory: raw.graph.lock_memory,
@@ -479,19 +702,46 @@ impl Graph {
         i: usize,
         sp: &Spanned<RawProcess>,
         cpus: usize,
+        limits: &Limits,
     ) -> Result<ProcessSpec, ConfigError> {
         let rp = sp.get_ref();
+        let name = rp.name.get_ref();
+        if !names::valid_name(name) {
+            return Err(cx.err(
+                Some(rp.name.span()),
+                format!("process[{i}].name"),
+                format!(
+                    "process name {} is not accepted: use {NAME_RULE} (it names the process's log file and its iceoryx2 node)",
+                    shown(name)
+                ),
+            ));
+        }
         let kind = rp.kind.get_ref();
         if !KINDS.contains(&kind.as_str()) {
             return Err(cx.err(
                 Some(rp.kind.span()),
                 format!("process[{i}].kind"),
                 format!(
-                    "unknown process kind \"{kind}\"; known kinds: {}",
+                    "unknown process kind {}; known kinds: {}",
+                    shown(kind),
                     KINDS.join(", ")
                 ),
             ));
         }
+        let backend = match &rp.backend {
+            None => String::new(),
+            Some(b) if !names::valid_name(b.get_ref()) => {
+                return Err(cx.err(
+                    Some(b.span()),
+                    format!("process[{i}].backend"),
+                    format!(
+                        "backend {} is not accepted: a backend is {NAME_RULE}, e.g. \"sim\"",
+                        shown(b.get_ref())
+                    ),
+                ));
+            }
+            Some(b) => b.get_ref().clone(),
+        };
         let cpu = match &rp.cpu {
             None => None,
             Some(c) if *c.get_ref() < 0 || *c.get_ref() as usize >= cpus => {
@@ -522,19 +772,52 @@ impl Graph {
             Some(p) => Some(*p.get_ref() as i32),
         };
         let mut outputs = Vec::with_capacity(rp.outputs.len());
+        let mut seen: HashSet<&str> = HashSet::with_capacity(limits.outputs.min(rp.outputs.len()));
         for (j, o) in rp.outputs.iter().enumerate() {
-            outputs.push(cx.topic(o, format!("process[{i}].outputs[{j}]"))?);
+            let key = format!("process[{i}].outputs[{j}]");
+            let t = cx.topic(o, key.clone())?;
+            if !seen.insert(t.name) {
+                return Err(cx.err(
+                    Some(o.span()),
+                    key,
+                    format!(
+                        "\"{}\" is listed twice in the outputs; list it once",
+                        t.name
+                    ),
+                ));
+            }
+            outputs.push(t);
         }
         let mut inputs = Vec::with_capacity(rp.input.len());
+        let mut seen: HashSet<&str> = HashSet::with_capacity(rp.input.len());
         for (j, inp) in rp.input.iter().enumerate() {
-            let topic = cx.topic(&inp.service, format!("process[{i}].input[{j}].service"))?;
+            let key = format!("process[{i}].input[{j}].service");
+            let topic = cx.topic(&inp.service, key.clone())?;
+            if !seen.insert(topic.name) {
+                return Err(cx.err(
+                    Some(inp.service.span()),
+                    key,
+                    format!(
+                        "\"{}\" is already an input of this process; give each service one [[process.input]]",
+                        topic.name
+                    ),
+                ));
+            }
             let max_age = match &inp.max_age {
                 None => None,
-                Some(a) => Some(cx.duration(a, format!("process[{i}].input[{j}].max_age"))?),
+                Some(a) => Some(cx.positive(
+                    a,
+                    format!("process[{i}].input[{j}].max_age"),
+                    "every message would be rejected as stale",
+                )?),
             };
             let state_age = match &inp.state_age {
                 None => None,
-                Some(a) => Some(cx.duration(a, format!("process[{i}].input[{j}].state_age"))?),
+                Some(a) => Some(cx.positive(
+                    a,
+                    format!("process[{i}].input[{j}].state_age"),
+                    "every re-published state would break its budget",
+                )?),
             };
             let feeds = match &inp.feeds {
                 None => None,
@@ -592,7 +875,11 @@ impl Graph {
         };
         let deadline = match &rp.deadline {
             None => None,
-            Some(d) => Some(cx.duration(d, format!("process[{i}].deadline"))?),
+            Some(d) => Some(cx.positive(
+                d,
+                format!("process[{i}].deadline"),
+                "every step would miss it",
+            )?),
         };
         let (params, params_span) = match &rp.params {
             Some(p) => (p.get_ref().clone(), p.span()),
@@ -601,7 +888,7 @@ impl Graph {
         Ok(ProcessSpec {
             name: rp.name.get_ref().clone(),
             kind: kind.clone(),
-            backend: rp.backend.clone(),
+            backend,
             cpu,
             priority,
             release,
@@ -852,5 +1139,258 @@ on_miss = "warn"
     fn line_col_counts_from_one() {
         assert_eq!(line_col("ab\ncd", 0), (1, 1));
         assert_eq!(line_col("ab\ncd", 4), (2, 2));
+    }
+
+    /// A graph of `n` recorders (no period, no outputs: the smallest valid entry).
+    fn many(n: usize) -> String {
+        let mut src = String::from("[graph]\nname = \"many\"\nprefix = \"many\"\n");
+        for i in 0..n {
+            src += &format!("[[process]]\nname = \"p{i}\"\nkind = \"recorder\"\n");
+        }
+        src
+    }
+
+    const NO_LIMITS: Limits = Limits {
+        file_bytes: usize::MAX,
+        processes: usize::MAX,
+        inputs: usize::MAX,
+        outputs: usize::MAX,
+        chains: usize::MAX,
+    };
+
+    #[test]
+    fn forty_thousand_processes_are_checked_in_linear_time() {
+        // The duplicate-name check compared every name with every earlier one: 40 000
+        // processes took 4.9 s, 450 000 more than a minute. Without the bounds, the checks
+        // alone must now take well under a second (release build) and still find a duplicate.
+        let src = many(40_000);
+        let start = std::time::Instant::now();
+        let g = Graph::parse_within(Path::new("g.toml"), &src, None, 2, &NO_LIMITS).unwrap();
+        let took = start.elapsed();
+        assert_eq!(g.processes.len(), 40_000);
+        assert_eq!(g.processes[39_999].name, "p39999");
+        if !cfg!(debug_assertions) {
+            assert!(
+                took < Duration::from_secs(1),
+                "40 000 processes took {took:?}"
+            );
+        }
+
+        let dup = format!("{src}[[process]]\nname = \"p17\"\nkind = \"recorder\"\n");
+        let start = std::time::Instant::now();
+        let e = Graph::parse_within(Path::new("g.toml"), &dup, None, 2, &NO_LIMITS).unwrap_err();
+        let took = start.elapsed();
+        assert_eq!(e.key, "process[40000].name");
+        assert!(
+            e.message
+                .contains("\"p17\" (process[17], line 56, is the first)"),
+            "{e}"
+        );
+        assert_eq!(e.line, 3 * 40_000 + 5);
+        if !cfg!(debug_assertions) {
+            assert!(took < Duration::from_secs(1), "the duplicate took {took:?}");
+        }
+    }
+
+    #[test]
+    fn a_file_above_the_size_bound_is_refused_before_it_is_parsed() {
+        let src = many(40_000);
+        assert!(src.len() > LIMITS.file_bytes);
+        let start = std::time::Instant::now();
+        let e = parse(&src).unwrap_err();
+        assert!(start.elapsed() < Duration::from_millis(100));
+        assert_eq!((e.line, e.key.as_str()), (0, ""));
+        assert!(
+            e.message.contains(&format!(
+                "above the {} bytes a graph file may have",
+                LIMITS.file_bytes
+            )),
+            "{e}"
+        );
+        // Text that is not TOML at all is refused by size just the same.
+        let e = parse(&"\u{0}".repeat(LIMITS.file_bytes + 1)).unwrap_err();
+        assert!(e.message.contains("bytes a graph file may have"), "{e}");
+    }
+
+    #[test]
+    fn a_device_that_never_ends_is_read_only_up_to_the_bound() {
+        let e = read_bounded(Path::new("/dev/zero"), 4096).unwrap_err();
+        assert!(
+            e.message.contains("4097 bytes or more, above the 4096"),
+            "{e}"
+        );
+        let e = read_bounded(Path::new("/nonexistent/g.toml"), 4096).unwrap_err();
+        assert!(e.message.starts_with("cannot read the graph file"), "{e}");
+    }
+
+    #[test]
+    fn more_processes_inputs_outputs_or_chains_than_the_bounds_are_refused() {
+        let e = parse(&many(LIMITS.processes + 1)).unwrap_err();
+        assert_eq!(e.key, "process");
+        assert!(e.message.starts_with("257 processes, above the 256"), "{e}");
+        // The line of the first entry beyond the bound.
+        assert_eq!(e.line, 3 * 256 + 4, "{e}");
+        assert!(parse(&many(LIMITS.processes)).is_ok());
+
+        let inputs: String = (0..65)
+            .map(|_| "[[process.input]]\nservice = \"smoke/ping\"\n")
+            .collect();
+        let e = parse(&GOOD.replace("[[process.input]]\nservice = \"smoke/ping\"\n", &inputs))
+            .unwrap_err();
+        assert_eq!(e.key, "process[1].input");
+        assert!(e.message.starts_with("65 inputs, above the 64"), "{e}");
+
+        let outputs = vec!["\"smoke/ping\""; 65].join(", ");
+        let e = parse(&GOOD.replace(
+            "outputs = [\"smoke/ping\"]",
+            &format!("outputs = [{outputs}]"),
+        ))
+        .unwrap_err();
+        assert_eq!(e.key, "process[0].outputs");
+        assert!(e.message.starts_with("65 outputs, above the 64"), "{e}");
+
+        let chain = "[[chain]]\nname = \"c\"\nfrom = \"smoke/ping\"\nto = \"smoke/pong\"\nbudget = \"5 ms\"\n";
+        let e = parse(&format!("{GOOD}{}", chain.repeat(256))).unwrap_err();
+        assert_eq!(e.key, "chain");
+        assert!(e.message.starts_with("257 chains, above the 256"), "{e}");
+    }
+
+    #[test]
+    fn a_process_name_that_climbs_out_of_the_run_folder_is_refused() {
+        let e = parse(&GOOD.replace("name = \"producer\"", "name = \"../../x\"")).unwrap_err();
+        assert_eq!((e.key.as_str(), e.line), ("process[0].name", 7), "{e}");
+        assert!(
+            e.message.starts_with("process name \"../../x\" is not accepted: use 1–32 characters of a–z, 0–9, '_' and '-'"),
+            "{e}"
+        );
+        for bad in [
+            "",
+            ".",
+            "a/b",
+            "Producer",
+            "pro ducer",
+            "x\\u001b[2J",
+            &"p".repeat(33),
+        ] {
+            let src = GOOD.replace("name = \"producer\"", &format!("name = \"{bad}\""));
+            assert_eq!(parse(&src).unwrap_err().key, "process[0].name", "{bad:?}");
+        }
+    }
+
+    #[test]
+    fn graph_names_backends_services_and_chain_names_are_checked_too() {
+        let e = parse(&GOOD.replace("name = \"smoke\"", "name = \"../runs\"")).unwrap_err();
+        assert_eq!(e.key, "graph.name");
+        assert!(e.message.contains("names the run folder"), "{e}");
+
+        let e = parse(&GOOD.replace(
+            "kind = \"smoke-consumer\"",
+            "kind = \"smoke-consumer\"\nbackend = \"../dev\"",
+        ))
+        .unwrap_err();
+        assert_eq!(e.key, "process[1].backend");
+
+        let e = parse(&GOOD.replace(
+            "outputs = [\"smoke/pong\"]",
+            "outputs = [\"smoke/../pong\"]",
+        ))
+        .unwrap_err();
+        assert_eq!(e.key, "process[1].outputs[0]");
+        assert!(
+            e.message
+                .contains("is not a service name: a service name is 1–64 characters"),
+            "{e}"
+        );
+        let e = parse(&GOOD.replace("outputs = [\"smoke/pong\"]", "outputs = [\"smoke/pang\"]"))
+            .unwrap_err();
+        assert!(
+            e.message
+                .starts_with("unknown service \"smoke/pang\"; known services: camera/frame"),
+            "{e}"
+        );
+
+        let e = parse(&GOOD.replace("name = \"ping to pong\"", "name = \"ping\\u001b[2Jpong\""))
+            .unwrap_err();
+        assert_eq!(e.key, "chain[0].name");
+        assert!(e.message.contains("\"ping\\u{1b}[2Jpong\""), "{e}");
+
+        let e = parse(&GOOD.replace("prefix = \"smoke\"", "prefix = \"../smoke\"")).unwrap_err();
+        assert_eq!(e.key, "graph.prefix");
+    }
+
+    #[test]
+    fn a_huge_value_is_not_echoed_whole() {
+        let huge = "x".repeat(100_000);
+        let e = parse(&GOOD.replace("kind = \"smoke-producer\"", &format!("kind = \"{huge}\"")))
+            .unwrap_err();
+        assert_eq!(e.key, "process[0].kind");
+        assert!(e.message.len() < 1_000, "{} bytes", e.message.len());
+        assert!(e.message.contains("(100000 characters)"), "{e}");
+    }
+
+    #[test]
+    fn zero_ages_and_deadlines_are_refused() {
+        let e = parse(&GOOD.replace("max_age = \"50 ms\"", "max_age = \"0 ns\"")).unwrap_err();
+        assert_eq!(
+            (e.key.as_str(), e.line),
+            ("process[1].input[0].max_age", 23),
+            "{e}"
+        );
+        assert!(
+            e.message
+                .starts_with("\"0 ns\" is zero, so every message would be rejected as stale"),
+            "{e}"
+        );
+        // 0.1 ns rounds to zero nanoseconds.
+        assert!(parse(&GOOD.replace("max_age = \"50 ms\"", "max_age = \"0.1 ns\"")).is_err());
+        let e = parse(&GOOD.replace(
+            "max_age = \"50 ms\"",
+            "max_age = \"50 ms\"\nstate_age = \"0 s\"",
+        ))
+        .unwrap_err();
+        assert_eq!(e.key, "process[1].input[0].state_age");
+        let e = parse(&GOOD.replace(
+            "period = \"10 ms\"",
+            "period = \"10 ms\"\ndeadline = \"0 ms\"",
+        ))
+        .unwrap_err();
+        assert_eq!(e.key, "process[0].deadline");
+        assert!(e.message.contains("every step would miss it"), "{e}");
+        assert!(parse(&GOOD.replace("max_age = \"50 ms\"", "max_age = \"1 ns\"")).is_ok());
+    }
+
+    #[test]
+    fn a_service_listed_twice_by_one_process_is_refused() {
+        let e = parse(&GOOD.replace(
+            "outputs = [\"smoke/ping\"]",
+            "outputs = [\"smoke/ping\", \"smoke/ping\"]",
+        ))
+        .unwrap_err();
+        assert_eq!(e.key, "process[0].outputs[1]");
+        assert!(e.message.contains("listed twice"), "{e}");
+        let e = parse(&GOOD.replace(
+            "max_age = \"50 ms\"\n",
+            "max_age = \"50 ms\"\n[[process.input]]\nservice = \"smoke/ping\"\n",
+        ))
+        .unwrap_err();
+        assert_eq!(e.key, "process[1].input[1].service");
+        assert!(
+            e.message.contains("already an input of this process"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn deeply_nested_values_are_an_error_not_a_stack_overflow() {
+        for (open, close) in [("[", "]"), ("{a=", "}")] {
+            let depth = 200_000;
+            let src = GOOD.replace(
+                "count = 100",
+                &format!("count = {}1{}", open.repeat(depth), close.repeat(depth)),
+            );
+            assert!(src.len() <= LIMITS.file_bytes);
+            let e = parse(&src).unwrap_err();
+            assert!(e.line > 0, "{e}");
+        }
     }
 }

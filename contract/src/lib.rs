@@ -24,6 +24,7 @@
 
 pub mod duration;
 pub mod graph;
+pub mod names;
 mod ports;
 
 pub use graph::{ConfigError, Graph, Invalid, ProcessSpec, Release, Validate};

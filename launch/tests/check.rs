@@ -100,7 +100,7 @@ fn a_misspelt_key_is_refused_with_the_accepted_keys() {
 fn a_duplicate_process_name_is_refused() {
     assert_error(
         "duplicate_name.toml",
-        "12:8: process[1].name: a second process is called \"tactile\"; process names must be unique",
+        "12:8: process[1].name: a second process is called \"tactile\" (process[0], line 6, is the first); process names must be unique",
     );
 }
 
