@@ -61,6 +61,12 @@ pub enum Fault {
     /// Every sample is sent twice with the same sequence number (the second one raw, stamp and
     /// CRC untouched).
     Repeat,
+    /// Every other sample claims data captured an hour from now (correctly sealed): never
+    /// stale by age, so only the future check sees it.
+    Future,
+    /// After every sample, a copy whose sequence number is 2^40 ahead (sealed): a forged
+    /// stamp that would make every later sample of the real publisher look repeated.
+    Jump,
 }
 
 fn default_count() -> u64 {

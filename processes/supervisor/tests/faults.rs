@@ -209,10 +209,10 @@ fn a_process_stopped_for_500_ms_stalls_and_its_late_outputs_are_rejected() {
 }
 
 #[test]
-fn nan_out_of_range_stale_and_repeated_samples_are_rejected_and_logged() {
+fn nan_out_of_range_stale_repeated_future_and_jumping_samples_are_rejected_and_logged() {
     let cell = Cell::new("bad", LIMIT);
     let mut extra = String::new();
-    for f in ["nan", "range", "stale", "repeat"] {
+    for f in ["nan", "range", "stale", "repeat", "future", "jump"] {
         extra += &format!(
             "\n[[process]]\nname = \"{f}\"\nkind = \"smoke-producer\"\nperiod = \"10 ms\"\noutputs = [\"smoke/ping\"]\n[process.params]\nbinary = \"deftgrip-fixture\"\nfault = \"{f}\"\nafter = 5\ncount = 60\n"
         );
@@ -247,7 +247,7 @@ idle_ms = 1500
         .iter()
         .map(|e| e["detail"].as_str().unwrap().to_string())
         .collect();
-    for reason in ["NonFinite", "Stale", "Repeat"] {
+    for reason in ["NonFinite", "Stale", "Repeat", "Future", "Jump"] {
         assert!(
             consumer.contains(reason),
             "consumer did not reject {reason}: {consumer}"
@@ -256,9 +256,11 @@ idle_ms = 1500
     let s = cell.summary("run");
     let ping = &s["topics"][0];
     assert_eq!(ping["name"], "smoke/ping");
-    // The supervisor's own read: NaN (2), repeats (1) and out-of-range (4) refused; stale
-    // samples are only stale for consumers with a max age.
-    for code in [1, 2, 4] {
+    // The supervisor's own read: NaN (2), repeats (1), out-of-range (4), stamps from the
+    // future (6) and sequence jumps (7) refused; stale samples are only stale for consumers
+    // with a max age; nothing is foreign, every fixture is the supervisor's child (8).
+    assert_eq!(ping["rejected"][8], 0, "{ping}");
+    for code in [1, 2, 4, 6, 7] {
         assert!(ping["rejected"][code].as_u64().unwrap() > 0, "{ping}");
     }
     assert_eq!(ping["rejected"][0], 0);

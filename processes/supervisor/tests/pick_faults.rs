@@ -20,8 +20,8 @@ use common::{Cell, alive, signal, wait_for};
 use runtime::{Input, Node, Output, monotonic_ns};
 use serde_json::Value;
 use shm_types::{
-    ActuatorState, ArmState, CommandCause, GripCommand, GripMode, Phase, PhaseEvent, SafetyState,
-    SlipState, Stamp, TactileSample, WorldTruth, service,
+    ActuatorState, ArmState, CommandCause, GripCommand, GripMode, Heartbeat, Phase, PhaseEvent,
+    ProcessState, SafetyState, SlipState, Stamp, TactileSample, WorldTruth, service,
 };
 
 /// The cell's graph; the tests add world params and supervisor settings.
@@ -768,9 +768,11 @@ fn sigstop(process: &str, stop: Duration) -> Row {
     }
 }
 
-/// A second publisher on `tactile/sample` and on `slip/state` sends NaN, out-of-range, stale
-/// and repeated-sequence samples and setpoints in transport: the consumers refuse them, the
-/// supervisor counts them, the object stays held.
+/// A stranger (the test's own process, not of the graph) publishes on `tactile/sample` and on
+/// `slip/state` NaN, out-of-range, stale and repeated-sequence samples and setpoints in
+/// transport: the consumers refuse every one as foreign before any other check, the supervisor
+/// counts them, the object stays held. (The same content from a graph process is refused by
+/// its reason: `faults.rs`, `nan_out_of_range_stale_repeated_future_and_jumping_…`.)
 fn bad_data() -> Row {
     let (mut p, t0) = Pick::in_transport("bad_data", "", "");
     let mut tactile: Output<TactileSample> =
@@ -847,10 +849,14 @@ fn bad_data() -> Row {
         })
         .map(|e| e["detail"].as_str().unwrap().to_string())
         .collect();
+    assert!(
+        slip_rej.contains("Foreign"),
+        "the stranger's samples were not refused as foreign: {slip_rej}"
+    );
     for reason in ["NonFinite", "Stale", "Repeat"] {
         assert!(
-            slip_rej.contains(reason),
-            "{reason} not rejected: {slip_rej}"
+            !slip_rej.contains(reason),
+            "a stranger's sample got past the admission to the {reason} check: {slip_rej}"
         );
     }
     // The pick may have gone on to its place meanwhile.
@@ -858,12 +864,12 @@ fn bad_data() -> Row {
     let peak = p.last_truth.map_or(0.0, |t| t.peak_force_n);
     p.stop();
     let mut row = p.row(
-        "NaN / out-of-range / stale / repeated samples and setpoints",
-        "NaN, stale, repeats refused by the consumers and counted; 5000 N setpoint clamped to the crush guard",
+        "a stranger's NaN / out-of-range / stale / repeated samples and setpoints",
+        "refused as foreign by slip and grasp and counted; nothing reaches the hand",
     );
     row.detection_ms = Some(ms_since(&rej, t0).min(ms_since(&bad, t0)));
-    // The 5000 N setpoint is not refused by grasp (a finite SlipState) but clamped to the
-    // crush guard (6 N a finger in the graph): the total grip never goes above 2 × 6 N.
+    // The 5000 N setpoint never reaches grasp; had it, grasp would clamp it to the crush guard
+    // (6 N a finger in the graph): the total grip never goes above 2 × 6 N.
     assert!(
         peak <= 2.0 * 6.0 * 1.01,
         "the 5000 N setpoint reached the hand: peak {peak} N"
@@ -894,6 +900,128 @@ fn rogue() -> Row {
     );
     row.detection_ms = Some(ms_since(&foreign, t1));
     row
+}
+
+/// While grasp restarts after a SIGKILL in transport, a stranger takes the only publisher slot
+/// of `grasp/grip_command` (free once the dead grasp's resources are removed) and commands the
+/// hand open: the actuator refuses every command as foreign, the hand never opens, and grasp
+/// starts once the stranger lets go.
+fn rogue_in_grasp_restart() -> Row {
+    let (mut p, _) = Pick::in_transport("rogue_restart", "", "");
+    let rogue = Node::open(&p.cell.prefix, "rogue", 91).unwrap();
+    let pid = p.pid("grasp");
+    let t0 = monotonic_ns();
+    assert!(signal(pid, libc::SIGKILL));
+    // Spin on the slot until the clean-up frees it, before the new grasp can take it.
+    let deadline = Instant::now() + Duration::from_secs(5);
+    let mut taken = None;
+    while taken.is_none() && Instant::now() < deadline {
+        taken = Output::<GripCommand>::new(&rogue, service::GRIP_COMMAND).ok();
+        if taken.is_none() {
+            std::thread::sleep(Duration::from_micros(500));
+        }
+    }
+    let mut out = taken.expect("the dead grasp's command slot was never free");
+    let t_taken = monotonic_ns();
+    // Open the hand, 100 commands a second for 600 ms.
+    for _ in 0..60 {
+        let mut c = GripCommand::zeroed();
+        c.stamp = Stamp::captured_at(monotonic_ns());
+        c.mode = GripMode::Open.code();
+        c.cause = CommandCause::Phase.code();
+        out.send(c).unwrap();
+        p.watch(Duration::from_millis(10));
+    }
+    drop(out);
+    drop(rogue);
+    let mut row = p.row(
+        "rogue publisher on grasp/grip_command during a grasp restart",
+        "every command refused as foreign by the actuator; HOLD; grasp restarts once the slot is free; Resume",
+    );
+    let rej = p.event_after(
+        "rejected_inputs",
+        Some("actuator"),
+        t0,
+        Duration::from_secs(10),
+    );
+    assert!(
+        rej["detail"].as_str().unwrap().contains("Foreign"),
+        "the actuator did not refuse the stranger's commands as foreign: {rej}"
+    );
+    row.detection_ms = Some(ms_since(&rej, t_taken));
+    row.restart_ms = Some(restart_of(&mut p, "grasp", t0));
+    p.event_after("resume", None, t0, Duration::from_secs(15));
+    p.watch(Duration::from_millis(1000));
+    assert!(
+        p.opens.iter().all(|&t| t < t0),
+        "the hand was opened after the kill: {:?}",
+        p.opens
+    );
+    p.assert_safe(true);
+    p.stop();
+    Row {
+        dropped: p.dropped(),
+        crushed: p.crushed(),
+        ..row
+    }
+}
+
+/// While slip is stopped (SIGSTOP, 500 ms: a stall), a stranger publishes heartbeats in slip's
+/// name — its graph id, its pid, a loop count that goes on — to hide the stall: the supervisor
+/// refuses them as forged, detects the stall and holds as it would without them.
+fn forged_heartbeat() -> Row {
+    let (mut p, t0) = Pick::in_transport("forged_hb", "", "stall_ms = 300\nhang_ms = 1000");
+    let slip_pid = p.pid("slip");
+    // Slip's graph id, from one of its real heartbeats.
+    let hb_in: Input<Heartbeat> = Input::new(&p.probe, service::HEARTBEAT, None).unwrap();
+    let until = Instant::now() + Duration::from_secs(5);
+    let mut slip_id = None;
+    while slip_id.is_none() && Instant::now() < until {
+        while let Ok(Some(hb)) = hb_in.receive(monotonic_ns()) {
+            if hb.pid == slip_pid {
+                slip_id = Some(hb.stamp.source);
+            }
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let slip_id = slip_id.expect("no heartbeat of slip");
+    let forger = Node::open(&p.cell.prefix, "forger", 92).unwrap();
+    let mut beats: Output<Heartbeat> = Output::new(&forger, service::HEARTBEAT).unwrap();
+    assert!(signal(slip_pid, libc::SIGSTOP));
+    let mut row = p.row(
+        "forged heartbeat for a stopped slip",
+        "refused as forged by the supervisor; the stall is detected: HOLD + freeze arm; Resume",
+    );
+    for k in 0..50u64 {
+        let mut hb = Heartbeat::zeroed();
+        hb.stamp = Stamp::captured_at(monotonic_ns());
+        hb.stamp.source = slip_id;
+        hb.pid = slip_pid;
+        hb.loop_count = 1_000_000 + k;
+        hb.state = ProcessState::Running.code();
+        // Port stamping would write the forger's own source id: the forgery is sent raw.
+        beats.send_raw(hb).unwrap();
+        p.watch(Duration::from_millis(10));
+    }
+    signal(slip_pid, libc::SIGCONT);
+    expect_hold(&mut p, "slip", "stalled", t0, &mut row);
+    let bad = p.event_after("bad_input", None, t0, Duration::from_secs(5));
+    assert!(
+        bad["detail"].as_str().unwrap().contains("graph/heartbeat")
+            && bad["detail"].as_str().unwrap().contains("Foreign"),
+        "{bad}"
+    );
+    p.event_after("resume", None, t0, Duration::from_secs(10));
+    p.watch(Duration::from_millis(500));
+    drop(beats);
+    drop(forger);
+    p.assert_safe(true);
+    p.stop();
+    Row {
+        dropped: p.dropped(),
+        crushed: p.crushed(),
+        ..row
+    }
 }
 
 /// A busy thread on every core while a jerk at the start of transport makes the object slip:
@@ -1371,6 +1499,18 @@ fn a_rogue_grip_command_publisher_in_transport_is_refused() {
 }
 
 #[test]
+fn a_rogue_taking_the_grip_command_slot_in_a_grasp_restart_cannot_open_the_hand() {
+    let _turn = one_cell_at_a_time();
+    eprintln!("{:?}", rogue_in_grasp_restart());
+}
+
+#[test]
+fn a_forged_heartbeat_does_not_hide_a_stalled_slip() {
+    let _turn = one_cell_at_a_time();
+    eprintln!("{:?}", forged_heartbeat());
+}
+
+#[test]
 fn a_slip_under_a_cpu_hog_on_every_core_is_corrected_within_80_ms() {
     let _turn = one_cell_at_a_time();
     eprintln!("{:?}", cpu_hog_slip().0);
@@ -1401,6 +1541,8 @@ fn fault_table() {
     rows.push(slip_spike());
     rows.push(bad_data());
     rows.push(rogue());
+    rows.push(rogue_in_grasp_restart());
+    rows.push(forged_heartbeat());
     let spike_gap = SPIKE_GAP_MS.load(Ordering::Relaxed) as f64 / 10.0;
     let (hog, worst, n, chain) = cpu_hog_slip();
     rows.push(hog);
