@@ -9,6 +9,7 @@ use opencv::imgcodecs;
 use opencv::prelude::*;
 use opencv::videoio::{self, VideoCapture};
 use runtime::clock::monotonic_ns;
+use shm_types::FrameHeader;
 
 use crate::{CameraError, Capture, Captured, CopyCounts, Source, copy_into, wrap};
 
@@ -178,53 +179,89 @@ fn read_image(path: &Path) -> Result<Mat, CameraError> {
     Ok(m)
 }
 
+/// The most bytes the decoded frames of one recording may take together (the `file` backend
+/// holds every frame of a recording in memory): 2 GiB, a minute of 640×480 bgr8 at 30 fps
+/// with room to spare. A longer recording is refused at open, before its frames are made.
+pub const MAX_RECORDED_FRAME_BYTES: u64 = 2 << 30;
+
+/// The `Mat` (8-bit BGR or grey) of one recorded frame: `header` as it was recorded and its
+/// `pixels`, `stride × height` bytes as they crossed shared memory. The header is checked
+/// against the camera's limits ([`recording::limits::check_frame_header`]: a known format,
+/// sides within 1–4096 px, `stride ≥ width × bytes per pixel`) and the pixels against the
+/// header before the `Mat` is made.
+pub fn frame_mat(header: &FrameHeader, pixels: &[u8]) -> Result<Mat, String> {
+    use shm_types::PixelFormat;
+    let layout = recording::limits::check_frame_header(header)
+        .map_err(|e| format!("frame {}: {e}", header.frame_index))?;
+    if pixels.len() < layout.bytes {
+        return Err(format!(
+            "frame {}: {} bytes of pixels; stride {} × height {} needs {}",
+            header.frame_index,
+            pixels.len(),
+            layout.stride_bytes,
+            layout.height_px,
+            layout.bytes
+        ));
+    }
+    let typ = match layout.format {
+        PixelFormat::Bgr8 | PixelFormat::Rgb8 => opencv::core::CV_8UC3,
+        PixelFormat::Mono8 => opencv::core::CV_8UC1,
+    };
+    let (row, stride) = (layout.row_bytes(), layout.stride_bytes as usize);
+    let made = (|| -> opencv::Result<Mat> {
+        // Both sides are at most 4096 (checked above): they fit an i32.
+        let mut mat = Mat::new_rows_cols_with_default(
+            layout.height_px as i32,
+            layout.width_px as i32,
+            typ,
+            opencv::core::Scalar::all(0.0),
+        )?;
+        let dst = mat.data_bytes_mut()?;
+        for (out, src) in dst.chunks_exact_mut(row).zip(pixels.chunks(stride)) {
+            out.copy_from_slice(&src[..row]);
+        }
+        if layout.format == PixelFormat::Rgb8 {
+            let mut bgr = Mat::default();
+            opencv::imgproc::cvt_color_def(&mat, &mut bgr, opencv::imgproc::COLOR_RGB2BGR)?;
+            mat = bgr;
+        }
+        Ok(mat)
+    })();
+    made.map_err(|e| format!("frame {}: OpenCV: {e}", header.frame_index))
+}
+
 /// The `camera/frame` messages of an MCAP recording as images (BGR or grey), and the frame
 /// rate they were captured at (from the median interval of their capture times; 0 when there
-/// is one frame). A file cut off by SIGKILL is read up to its last complete chunk.
+/// is one frame). A file cut off by SIGKILL is read up to its last complete chunk; a frame
+/// outside the camera's limits, or frames of more than [`MAX_RECORDED_FRAME_BYTES`] in all,
+/// are refused.
 fn recorded_frames(path: &Path) -> Result<(Vec<Mat>, f64), CameraError> {
-    use shm_types::PixelFormat;
     let mut frames = Vec::new();
     let mut origins = Vec::new();
+    let mut total_bytes = 0u64;
     let mut failure: Option<CameraError> = None;
     let info = recording::read::read_file(path, |m| -> Result<(), recording::read::ReadError> {
         if m.topic != shm_types::service::CAMERA_FRAME.name || failure.is_some() {
             return Ok(());
         }
         let (header, pixels) = recording::read::decode_frame(m)?;
-        let (w, h) = (header.width_px as usize, header.height_px as usize);
-        let stride = header.stride_bytes as usize;
-        let (typ, bpp) = match PixelFormat::try_from(header.pixel_format) {
-            Ok(PixelFormat::Bgr8 | PixelFormat::Rgb8) => (opencv::core::CV_8UC3, 3),
-            Ok(PixelFormat::Mono8) => (opencv::core::CV_8UC1, 1),
-            Err(e) => {
-                failure = Some(open_err(path, format!("frame {}: {e}", header.frame_index)));
-                return Ok(());
-            }
-        };
-        let made = (|| -> opencv::Result<Mat> {
-            let mut mat = Mat::new_rows_cols_with_default(
-                h as i32,
-                w as i32,
-                typ,
-                opencv::core::Scalar::all(0.0),
-            )?;
-            let dst = mat.data_bytes_mut()?;
-            for (row, out) in dst.chunks_exact_mut(w * bpp).enumerate() {
-                out.copy_from_slice(&pixels[row * stride..row * stride + w * bpp]);
-            }
-            if header.pixel_format == PixelFormat::Rgb8.code() {
-                let mut bgr = Mat::default();
-                opencv::imgproc::cvt_color_def(&mat, &mut bgr, opencv::imgproc::COLOR_RGB2BGR)?;
-                mat = bgr;
-            }
-            Ok(mat)
-        })();
-        match made {
+        total_bytes += pixels.len() as u64;
+        if total_bytes > MAX_RECORDED_FRAME_BYTES {
+            failure = Some(open_err(
+                path,
+                format!(
+                    "its frames up to frame {} take {total_bytes} bytes decoded; the file backend holds at most {MAX_RECORDED_FRAME_BYTES} bytes of a recording's frames: cut the recording or play a video",
+                    header.frame_index
+                ),
+            ));
+            return Ok(());
+        }
+        match frame_mat(&header, &pixels) {
             Ok(mat) => {
                 frames.push(mat);
                 origins.push(header.stamp.origin_ns);
             }
-            Err(e) => failure = Some(cv_err(&path.display().to_string(), e)),
+            Err(what) => failure = Some(open_err(path, what)),
         }
         Ok(())
     })
@@ -315,10 +352,20 @@ impl FileSource {
             )
         };
         let native = (first.cols() as u32, first.rows() as u32);
+        let size = size.filter(|&(w, h)| w > 0 && h > 0).unwrap_or(native);
+        crate::check_frame_size(size).map_err(|what| {
+            open_err(
+                path,
+                format!(
+                    "its frames are {}×{} px and would be published at {}×{}: {what}; give width_px and height_px to resize them",
+                    native.0, native.1, size.0, size.1
+                ),
+            )
+        })?;
         Ok(FileSource {
             name,
             reader,
-            size: size.filter(|&(w, h)| w > 0 && h > 0).unwrap_or(native),
+            size,
             native,
             fps,
             looping,

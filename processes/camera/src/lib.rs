@@ -104,6 +104,15 @@ pub struct CameraParams {
     pub pace: Pace,
     /// `file`: start again at the end instead of stopping.
     pub loop_at_end: bool,
+    /// `device` and `file`: this many identical frames in a row (a hash of every pixel, with
+    /// fresh capture stamps) mean the camera is frozen: a frozen driver, or a buffer that no
+    /// longer updates. A real camera's sensor noise changes pixels in every frame, even of a
+    /// static scene, so exact repeats are a fault, not a still picture. From the `n`-th
+    /// identical frame on the camera withholds its frames (downstream sees them stop, not a
+    /// still scene with fresh stamps), reports `Faulted` in its heartbeat and logs why, until
+    /// the picture changes. 0 turns the check off (a file of still images played on purpose);
+    /// 1 is refused. Default 30, one second at 30 fps.
+    pub frozen_frames: u32,
 }
 
 impl Default for CameraParams {
@@ -118,6 +127,7 @@ impl Default for CameraParams {
             path: None,
             pace: Pace::Source,
             loop_at_end: false,
+            frozen_frames: 30,
         }
     }
 }
@@ -168,6 +178,25 @@ pub trait Source {
     fn name(&self) -> &str;
 }
 
+/// Checks that frames of `size` (width, height) fit the camera's limits: each side
+/// 1–[`recording::limits::MAX_FRAME_SIDE_PX`] px, at most
+/// [`recording::limits::MAX_FRAME_PIXELS`] in all. What the camera publishes is what the
+/// recorder writes and a reader accepts ([`recording::limits`]).
+pub fn check_frame_size((w, h): (u32, u32)) -> Result<(), String> {
+    use recording::limits::{MAX_FRAME_PIXELS, MAX_FRAME_SIDE_PX};
+    if w == 0
+        || h == 0
+        || w > MAX_FRAME_SIDE_PX
+        || h > MAX_FRAME_SIDE_PX
+        || u64::from(w) * u64::from(h) > MAX_FRAME_PIXELS
+    {
+        return Err(format!(
+            "{w}×{h} px is outside the camera's limits: each side 1–{MAX_FRAME_SIDE_PX} px and at most {MAX_FRAME_PIXELS} px in all (4096×3072)"
+        ));
+    }
+    Ok(())
+}
+
 /// Frames dropped between two grabs `dt_ns` apart at `period_ns` per frame: a gap of more
 /// than 1.5 periods means `round(dt / period) − 1` frames never arrived.
 pub fn dropped_between(dt_ns: u64, period_ns: u64) -> u32 {
@@ -176,6 +205,122 @@ pub fn dropped_between(dt_ns: u64, period_ns: u64) -> u32 {
     }
     let frames = (dt_ns + period_ns / 2) / period_ns;
     u32::try_from(frames.saturating_sub(1)).unwrap_or(u32::MAX)
+}
+
+/// A 64-bit hash of `pixels`, cheap enough for every frame (four independent multiply-xor
+/// lanes over 64-bit words, about 0.1 ms for a 640×480 bgr8 frame): equal frames hash
+/// equal, and two different frames collide with a probability of about 2⁻⁶⁴.
+pub fn pixel_hash(pixels: &[u8]) -> u64 {
+    const K: u64 = 0x9E37_79B9_7F4A_7C15;
+    let mut lanes: [u64; 4] = [
+        0x243F_6A88_85A3_08D3,
+        0x1319_8A2E_0370_7344,
+        0xA409_3822_299F_31D0,
+        0x082E_FA98_EC4E_6C89,
+    ];
+    let (blocks, tail) = pixels.as_chunks::<32>();
+    for block in blocks {
+        let (words, _) = block.as_chunks::<8>();
+        for (lane, word) in lanes.iter_mut().zip(words) {
+            *lane = (*lane ^ u64::from_le_bytes(*word))
+                .wrapping_mul(K)
+                .rotate_left(29);
+        }
+    }
+    for &b in tail {
+        lanes[0] = (lanes[0] ^ u64::from(b)).wrapping_mul(K).rotate_left(29);
+    }
+    let mut h = pixels.len() as u64;
+    for lane in lanes {
+        h = (h ^ lane).wrapping_mul(K).rotate_left(31);
+    }
+    h ^ (h >> 32)
+}
+
+/// What one frame told the frozen-camera check ([`FrozenCheck::observe`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Frozen {
+    /// The picture is live: send the frame.
+    Live,
+    /// This frame made the run of identical frames reach the limit: withhold it, report the
+    /// fault.
+    Froze {
+        /// Identical frames in a row.
+        run: u32,
+        /// Their pixel hash.
+        hash: u64,
+    },
+    /// Still frozen: withhold the frame.
+    Still,
+    /// The first frame that differs after a frozen run: send it, the fault is over.
+    Thawed {
+        /// Frames withheld in the run.
+        withheld: u64,
+    },
+}
+
+/// Detects a frozen camera: identical frames (equal [`pixel_hash`]) arriving with fresh
+/// capture stamps, `after` of them in a row ([`CameraParams::frozen_frames`]; 0 is off).
+#[derive(Debug, Clone, Default)]
+pub struct FrozenCheck {
+    after: u32,
+    last: Option<u64>,
+    run: u32,
+    frozen: bool,
+    withheld_now: u64,
+    /// Times the camera froze so far.
+    pub episodes: u64,
+    /// Frames withheld so far, over every episode.
+    pub withheld: u64,
+}
+
+impl FrozenCheck {
+    /// A check that calls `after` identical frames in a row frozen (0: never).
+    pub fn new(after: u32) -> Self {
+        FrozenCheck {
+            after,
+            ..FrozenCheck::default()
+        }
+    }
+
+    /// `true` while the camera is frozen.
+    pub fn frozen(&self) -> bool {
+        self.frozen
+    }
+
+    /// Looks at the hash of the next captured frame.
+    pub fn observe(&mut self, hash: u64) -> Frozen {
+        if self.after == 0 {
+            return Frozen::Live;
+        }
+        if self.last == Some(hash) {
+            self.run = self.run.saturating_add(1);
+        } else {
+            self.last = Some(hash);
+            self.run = 1;
+            if self.frozen {
+                self.frozen = false;
+                let withheld = self.withheld_now;
+                self.withheld_now = 0;
+                return Frozen::Thawed { withheld };
+            }
+            return Frozen::Live;
+        }
+        if self.run < self.after {
+            return Frozen::Live;
+        }
+        self.withheld += 1;
+        self.withheld_now += 1;
+        if self.frozen {
+            return Frozen::Still;
+        }
+        self.frozen = true;
+        self.episodes += 1;
+        Frozen::Froze {
+            run: self.run,
+            hash,
+        }
+    }
 }
 
 use opencv::core::{Mat, Size, Vec3b};
@@ -273,6 +418,42 @@ pub(crate) fn copy_into(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_nth_identical_frame_freezes_the_camera_and_a_new_picture_thaws_it() {
+        let (a, b) = (pixel_hash(&[1u8; 640]), pixel_hash(&[2u8; 640]));
+        assert_ne!(a, b);
+        assert_eq!(a, pixel_hash(&[1u8; 640]));
+        // One byte of difference anywhere, even in the tail after the last 32-byte block.
+        let mut c = [1u8; 643];
+        let h = pixel_hash(&c);
+        c[642] = 0;
+        assert_ne!(h, pixel_hash(&c));
+        let mut check = FrozenCheck::new(3);
+        assert_eq!(check.observe(a), Frozen::Live);
+        assert_eq!(check.observe(a), Frozen::Live);
+        assert_eq!(check.observe(a), Frozen::Froze { run: 3, hash: a });
+        assert!(check.frozen());
+        assert_eq!(check.observe(a), Frozen::Still);
+        assert_eq!(check.observe(b), Frozen::Thawed { withheld: 2 });
+        assert!(!check.frozen());
+        // A picture that alternates is live however long it goes on.
+        for k in 0..10 {
+            assert_eq!(check.observe(if k % 2 == 0 { a } else { b }), Frozen::Live);
+        }
+        assert_eq!((check.episodes, check.withheld), (1, 2));
+        let mut off = FrozenCheck::new(0);
+        assert!((0..100).all(|_| off.observe(a) == Frozen::Live));
+    }
+
+    #[test]
+    fn frame_sizes_outside_the_camera_limits_are_refused() {
+        assert!(check_frame_size((640, 480)).is_ok());
+        assert!(check_frame_size((4096, 3072)).is_ok());
+        assert!(check_frame_size((70_000, 70_000)).is_err());
+        assert!(check_frame_size((4096, 4096)).is_err());
+        assert!(check_frame_size((0, 480)).is_err());
+    }
 
     #[test]
     fn gaps_longer_than_one_and_a_half_periods_count_dropped_frames() {

@@ -6,6 +6,14 @@
 //! ([`world::render::render`]); `device` ([`DeviceSource`]) and `file` ([`FileSource`]) capture
 //! through OpenCV. A frame that cannot be loaned (every sample still held by readers) is
 //! dropped and counted in the next frame's `dropped`.
+//!
+//! A `device` or `file` camera whose frames stop changing while their capture stamps stay
+//! fresh (a frozen driver, a buffer that no longer updates) is frozen ([`FrozenCheck`], after
+//! `frozen_frames` identical frames): it withholds those frames, reports
+//! [`ProcessState::Faulted`] in its heartbeat and logs why, as the tactile process does for a
+//! lost board, until the picture changes. The `sim` backend is not checked: it stamps a frame
+//! with its scene's origin, so a scene repeated because the world stopped arrives stale and
+//! every input's `max_age` already rejects it.
 
 use runtime::contract::{InPort, Inbox, Outbox, Ports, Process, StepError, Wake};
 use runtime::{Flow, Invalid, ProcessSpec, Release};
@@ -13,7 +21,7 @@ use shm_types::{FrameHeader, PixelFormat, ProcessState, SceneState, service};
 
 use crate::device::DeviceSource;
 use crate::file::FileSource;
-use crate::{CameraParams, Capture, Source};
+use crate::{CameraParams, Capture, Frozen, FrozenCheck, Source, check_frame_size, pixel_hash};
 
 /// Where frames come from.
 enum Backend {
@@ -35,6 +43,10 @@ pub struct Camera {
     loan_failures: u32,
     ended: bool,
     sent: u64,
+    /// Identical frames with fresh stamps (`device` and `file`).
+    frozen: FrozenCheck,
+    /// What the last frame changed in the frozen check, logged after the send.
+    frozen_change: Option<Frozen>,
 }
 
 impl std::fmt::Debug for Camera {
@@ -65,7 +77,19 @@ impl runtime::Validate for CameraParams {
                 "path",
                 "missing; the file backend needs a video file or an image folder",
             )),
-            "sim" | "device" | "file" => Ok(()),
+            "sim" | "device" | "file" => {
+                if self.width_px > 0 && self.height_px > 0 {
+                    check_frame_size((self.width_px, self.height_px))
+                        .map_err(|e| Invalid::new("width_px", e))?;
+                }
+                if self.frozen_frames == 1 {
+                    return Err(Invalid::new(
+                        "frozen_frames",
+                        "1 would call every frame frozen; give 0 (no check) or at least 2 identical frames in a row",
+                    ));
+                }
+                Ok(())
+            }
             other => Err(Invalid::new(
                 "",
                 format!(
@@ -80,6 +104,11 @@ impl Camera {
     /// Frames sent so far.
     pub fn sent(&self) -> u64 {
         self.sent
+    }
+
+    /// The frozen-camera check: episodes and frames withheld so far.
+    pub fn frozen(&self) -> &FrozenCheck {
+        &self.frozen
     }
 
     /// Fills one frame from the backend; `false` when there is none to send.
@@ -117,7 +146,12 @@ impl Camera {
                     header.frame_index = c.frame_index;
                     header.exposure_us = c.exposure_us;
                     header.dropped = c.dropped.saturating_add(self.loan_failures);
-                    Ok(true)
+                    let frame = (stride * h) as usize;
+                    let seen = self.frozen.observe(pixel_hash(&pixels[..frame]));
+                    if seen != Frozen::Live {
+                        self.frozen_change = Some(seen);
+                    }
+                    Ok(matches!(seen, Frozen::Live | Frozen::Thawed { .. }))
                 }
                 Ok(Capture::End) => {
                     self.ended = true;
@@ -157,6 +191,12 @@ impl Process for Camera {
                     .map_err(|e| Invalid::new("device", e.to_string()))?;
                 tracing::info!(device = %p.device, in_place = d.in_place(), "camera opened");
                 let size = d.size();
+                check_frame_size(size).map_err(|e| {
+                    Invalid::new(
+                        "device",
+                        format!("{} delivers {}×{} px: {e}", p.device, size.0, size.1),
+                    )
+                })?;
                 (Backend::Real(Box::new(d)), size)
             }
             _ => {
@@ -178,6 +218,8 @@ impl Process for Camera {
             loan_failures: 0,
             ended: false,
             sent: 0,
+            frozen: FrozenCheck::new(p.frozen_frames),
+            frozen_change: None,
         })
     }
 
@@ -213,6 +255,18 @@ impl Process for Camera {
         if let Some(e) = failure {
             return Err(e);
         }
+        match self.frozen_change.take() {
+            Some(Frozen::Froze { run, hash }) => tracing::warn!(
+                process = %self.name,
+                frozen = self.frozen.episodes,
+                "camera frozen: {run} identical frames in a row (pixel hash {hash:016x}) with fresh capture stamps, a frozen driver or a buffer that no longer updates; its frames are withheld and its heartbeat says Faulted until the picture changes"
+            ),
+            Some(Frozen::Thawed { withheld }) => tracing::info!(
+                process = %self.name,
+                "camera picture changes again after {withheld} identical frames withheld"
+            ),
+            _ => {}
+        }
         match sent {
             Ok(true) => self.sent += 1,
             Ok(false) => {}
@@ -232,6 +286,9 @@ impl Process for Camera {
     fn state(&self) -> ProcessState {
         if self.ended {
             ProcessState::Stopping
+        } else if self.frozen.frozen() {
+            // A camera that no longer sees is a device fault the supervisor answers.
+            ProcessState::Faulted
         } else {
             ProcessState::Running
         }
@@ -245,6 +302,8 @@ impl Process for Camera {
                 source = source.name(),
                 in_place = c.in_place,
                 copied = c.copied,
+                frozen = self.frozen.episodes,
+                withheld = self.frozen.withheld,
                 "camera stopped after {} frames",
                 self.sent
             );
@@ -326,6 +385,87 @@ service = "world/scene"
             .unwrap();
         assert_eq!(out.frames[0].1.frame_index, 1);
         assert_eq!(cam.sent(), 2);
+    }
+
+    #[test]
+    fn a_file_camera_whose_frames_stop_changing_is_faulted_and_withholds_them_until_they_change() {
+        use opencv::core::{Mat, Scalar, Vector};
+        use opencv::prelude::*;
+        let dir = tempfile::tempdir().unwrap();
+        // Four identical images, then one that differs in one pixel.
+        let still =
+            Mat::new_rows_cols_with_default(8, 16, opencv::core::CV_8UC3, Scalar::all(90.0))
+                .unwrap();
+        for name in ["a.png", "b.png", "c.png", "d.png"] {
+            let path = dir.path().join(name);
+            assert!(opencv::imgcodecs::imwrite(&path, &still, &Vector::new()).unwrap());
+        }
+        let mut moved = still.try_clone().unwrap();
+        *moved.at_2d_mut::<opencv::core::Vec3b>(7, 15).unwrap() = [91, 90, 90].into();
+        let path = dir.path().join("e.png");
+        assert!(opencv::imgcodecs::imwrite(&path, &moved, &Vector::new()).unwrap());
+
+        let p = CameraParams {
+            width_px: 0,
+            height_px: 0,
+            path: Some(dir.path().to_path_buf()),
+            frozen_frames: 3,
+            ..CameraParams::default()
+        };
+        let mut cam = Camera::new(&p, &entry("file")).unwrap();
+        let mut inbox = Mailbox::default();
+        let mut out = Sent::default();
+        let (mut sent, mut states) = (Vec::new(), Vec::new());
+        for k in 0..5u64 {
+            out.begin(k * 33_000_000);
+            cam.step(Wake::Release, k * 33_000_000, &mut inbox, &mut out)
+                .unwrap();
+            sent.push(out.frames.len());
+            states.push(cam.state());
+        }
+        // a, b: live; c is the third identical frame: frozen, withheld, Faulted; d still
+        // frozen; e differs: sent, Running again.
+        assert_eq!(sent, [1, 1, 0, 0, 1]);
+        use ProcessState::{Faulted, Running};
+        assert_eq!(states, [Running, Running, Faulted, Faulted, Running]);
+        assert_eq!((cam.frozen().episodes, cam.frozen().withheld), (1, 2));
+        assert_eq!(cam.sent(), 3);
+        assert_eq!(out.frames[0].1.frame_index, 4, "the frame sent is e.png's");
+
+        // With the check off the same folder sends every frame.
+        let off = CameraParams {
+            frozen_frames: 0,
+            ..p
+        };
+        let mut cam = Camera::new(&off, &entry("file")).unwrap();
+        for k in 0..5u64 {
+            out.begin(k * 33_000_000);
+            cam.step(Wake::Release, k * 33_000_000, &mut inbox, &mut out)
+                .unwrap();
+            assert_eq!(cam.state(), Running);
+        }
+        assert_eq!(cam.sent(), 5);
+    }
+
+    #[test]
+    fn a_frozen_check_of_one_frame_and_sizes_beyond_the_camera_limits_are_refused() {
+        use runtime::Validate;
+        let p = CameraParams {
+            frozen_frames: 1,
+            ..CameraParams::default()
+        };
+        assert_eq!(
+            p.validate_params(&entry("sim")).unwrap_err().key,
+            "frozen_frames"
+        );
+        let p = CameraParams {
+            width_px: 70_000,
+            height_px: 70_000,
+            ..CameraParams::default()
+        };
+        let e = p.validate_params(&entry("sim")).unwrap_err();
+        assert_eq!(e.key, "width_px");
+        assert!(e.to_string().contains("4096"), "{e}");
     }
 
     #[test]
