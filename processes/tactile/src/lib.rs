@@ -75,7 +75,29 @@ pub struct TactileParams {
     pub file: String,
     /// Replay: start over after the last row instead of stopping.
     pub repeat: bool,
+    /// Serial: the smallest force the board can report, newtons; a reading below it is
+    /// implausible, counted and not published.
+    pub force_min_n: f32,
+    /// Serial: the largest force the board can report, newtons; a reading above it is
+    /// implausible, counted and not published.
+    pub force_max_n: f32,
+    /// Serial: a board that is connected but sends no valid line for longer than this (only
+    /// garbage, only implausible forces, or nothing) is lost, as an unplugged one is,
+    /// milliseconds.
+    pub silent_ms: u64,
 }
+
+/// Default of `force_min_n`: the FSRs of paper 001 (§V) read 0.1–10 N; a board that subtracts
+/// its unloaded reading reports noise around zero, so a small negative reading is the
+/// sensor's, and −1 N is not.
+pub const DEFAULT_FORCE_MIN_N: f32 = -1.0;
+/// Default of `force_max_n`: twice the FSRs' rated 10 N (paper 001 §V). Above its rating an
+/// FSR saturates and a board's calibration extrapolates, so a reading somewhat above 10 N can
+/// still be the sensor's; 20 N is twice what it can tell apart and five times the T42 cell's
+/// 4 N crush guard, and 1e30 N is never one.
+pub const DEFAULT_FORCE_MAX_N: f32 = 20.0;
+/// Default of `silent_ms`: ten lines of a board streaming at paper 001's 100 Hz.
+pub const DEFAULT_SILENT_MS: u64 = 100;
 
 impl Default for TactileParams {
     fn default() -> Self {
@@ -87,6 +109,9 @@ impl Default for TactileParams {
             retry_max_ms: 5000,
             file: String::new(),
             repeat: false,
+            force_min_n: DEFAULT_FORCE_MIN_N,
+            force_max_n: DEFAULT_FORCE_MAX_N,
+            silent_ms: DEFAULT_SILENT_MS,
         }
     }
 }
@@ -119,19 +144,48 @@ pub fn check_period(period: Duration) -> Result<Duration, SettingError> {
     }
 }
 
+/// Why a release that is not periodic is refused.
+pub const NOT_PERIODIC: &str =
+    "a tactile process is periodic: give it `period = \"10 ms\"` (50–1000 Hz)";
+
+/// Checks `silent_ms` against the sampling period: at least two periods.
+pub fn check_silent(silent_ms: u64, period: Duration) -> Result<(), SettingError> {
+    if Duration::from_millis(silent_ms) >= 2 * period {
+        Ok(())
+    } else {
+        Err(SettingError {
+            key: "silent_ms",
+            value: format!("{silent_ms} (period {period:?})"),
+            accepted: format!(
+                "accepted: at least two sampling periods, {} ms or more",
+                (2 * period).as_millis().max(1)
+            ),
+        })
+    }
+}
+
 impl runtime::Validate for TactileParams {
-    /// The params for the entry's backend, and the entry's period (50–1000 Hz).
+    /// The params for the entry's backend, and the entry's release: periodic at 50–1000 Hz
+    /// (what [`process::Tactile::new`] refuses is refused here too, so `deftgrip check` finds
+    /// it), and for the serial backend a `silent_ms` of at least two periods (a shorter one
+    /// would call a healthy board lost between two of its lines).
     fn validate_params(&self, entry: &runtime::ProcessSpec) -> Result<(), runtime::Invalid> {
-        if let runtime::Release::Periodic(period) = entry.release {
-            check_period(period).map_err(|e| runtime::Invalid::new("", e.to_string()))?;
-        }
-        self.validate(&entry.backend).map_err(|e| {
+        let runtime::Release::Periodic(period) = entry.release else {
+            return Err(runtime::Invalid::new("", NOT_PERIODIC));
+        };
+        check_period(period).map_err(|e| runtime::Invalid::new("", e.to_string()))?;
+        let as_invalid = |e: SettingError| {
             if e.key == "backend" {
                 runtime::Invalid::new("", e.to_string())
             } else {
                 runtime::Invalid::new(e.key, format!("{} given; {}", e.value, e.accepted))
             }
-        })
+        };
+        self.validate(&entry.backend).map_err(as_invalid)?;
+        if entry.backend == "serial" {
+            check_silent(self.silent_ms, period).map_err(as_invalid)?;
+        }
+        Ok(())
     }
 }
 
@@ -148,6 +202,18 @@ impl TactileParams {
         match backend {
             "sim" => Ok(()),
             "serial" => {
+                if !(self.force_min_n.is_finite()
+                    && self.force_max_n.is_finite()
+                    && self.force_min_n < self.force_max_n)
+                {
+                    return Err(SettingError {
+                        key: "force_min_n",
+                        value: format!("{} (force_max_n {})", self.force_min_n, self.force_max_n),
+                        accepted: format!(
+                            "accepted: finite forces with force_min_n < force_max_n, the range the board can report (default {DEFAULT_FORCE_MIN_N} to {DEFAULT_FORCE_MAX_N} N for paper 001's 0.1–10 N FSRs)"
+                        ),
+                    });
+                }
                 if self.device.is_empty() {
                     return Err(SettingError {
                         key: "device",
@@ -200,6 +266,8 @@ impl TactileParams {
             n_tactels: self.n_tactels,
             retry_min: Duration::from_millis(self.retry_min_ms),
             retry_max: Duration::from_millis(self.retry_max_ms),
+            force_range_n: (self.force_min_n, self.force_max_n),
+            silent: Duration::from_millis(self.silent_ms),
         }
     }
 }
@@ -248,6 +316,52 @@ mod tests {
         let s = r.to_sample();
         assert_eq!((s.stamp.origin_ns, s.n_tactels, s.board_seq), (42, 3, 9));
         assert_eq!(s.forces(), &[1.0, 2.0, 3.0]);
+    }
+
+    /// The params of a one-process graph, read as `deftgrip check` reads them.
+    fn checked(release: &str, params: &str) -> Result<TactileParams, String> {
+        let text = format!(
+            "[graph]\nname = \"t\"\nprefix = \"tactile_test\"\n\n[[process]]\nname = \"tactile\"\nkind = \"tactile\"\nbackend = \"serial\"\noutputs = [\"tactile/sample\"]\n{release}\n[process.params]\n{params}\n"
+        );
+        let g = runtime::Graph::parse(std::path::Path::new("t.toml"), &text, None, 2)
+            .map_err(|e| format!("parse: {e}"))?;
+        let entry = &g.processes[0];
+        g.checked_params::<TactileParams>(entry)
+            .map_err(|e| e.to_string())
+    }
+
+    #[test]
+    fn check_refuses_what_the_sampler_would_refuse() {
+        let ok = checked("period = \"10 ms\"", "").expect("the defaults pass");
+        assert_eq!(
+            (ok.force_min_n, ok.force_max_n, ok.silent_ms),
+            (-1.0, 20.0, 100)
+        );
+        // 25 Hz: the sampler refuses it at start, so check refuses it too.
+        let e = checked("period = \"40 ms\"", "").unwrap_err();
+        assert!(e.contains("25.0 Hz") && e.contains("50 to 1000 Hz"), "{e}");
+        // A release that is not periodic.
+        let text = "[graph]\nname = \"t\"\nprefix = \"tactile_test\"\n\n[[process]]\nname = \"tactile\"\nkind = \"tactile\"\nbackend = \"serial\"\noutputs = [\"tactile/sample\"]\nperiod = \"10 ms\"\n";
+        let g = runtime::Graph::parse(std::path::Path::new("t.toml"), text, None, 2).unwrap();
+        let mut entry = g.processes[0].clone();
+        entry.release = runtime::Release::Free;
+        let e = runtime::Validate::validate_params(&TactileParams::default(), &entry).unwrap_err();
+        assert!(e.message.contains("periodic"), "{e}");
+        // A range whose minimum is not below its maximum.
+        let e = checked("period = \"10 ms\"", "force_min_n = 5.0\nforce_max_n = 5.0").unwrap_err();
+        assert!(
+            e.contains("force_min_n") && e.contains("force_min_n < force_max_n"),
+            "{e}"
+        );
+        let e = checked("period = \"10 ms\"", "force_max_n = nan").unwrap_err();
+        assert!(e.contains("force_min_n"), "{e}");
+        // A bound shorter than two periods would call a healthy board lost.
+        let e = checked("period = \"20 ms\"", "silent_ms = 30").unwrap_err();
+        assert!(
+            e.contains("silent_ms") && e.contains("40 ms or more"),
+            "{e}"
+        );
+        assert!(checked("period = \"20 ms\"", "silent_ms = 40").is_ok());
     }
 
     #[test]

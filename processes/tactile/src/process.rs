@@ -14,7 +14,7 @@ use shm_types::{ProcessState, TactileSample, service};
 
 use crate::replay::{Player, Recording};
 use crate::serial::SerialReader;
-use crate::{Reading, TactileParams, check_period, from_world};
+use crate::{Reading, TactileParams, check_period, check_silent, from_world};
 
 /// Where readings come from.
 enum Backend {
@@ -70,12 +70,13 @@ impl Process for Tactile {
 
     fn new(params: &TactileParams, entry: &ProcessSpec) -> Result<Self, Invalid> {
         let Release::Periodic(period) = entry.release else {
-            return Err(Invalid::new(
-                "",
-                "a tactile process is periodic: give it `period = \"10 ms\"` (50–1000 Hz)",
-            ));
+            return Err(Invalid::new("", crate::NOT_PERIODIC));
         };
         let period = check_period(period).map_err(|e| Invalid::new("", e.to_string()))?;
+        if entry.backend == "serial" {
+            check_silent(params.silent_ms, period)
+                .map_err(|e| Invalid::new(e.key, format!("{} given; {}", e.value, e.accepted)))?;
+        }
         let backend = match entry.backend.as_str() {
             "sim" => {
                 runtime::contract::require_input(entry, service::WORLD_TACTILE, "the sim backend")?;
