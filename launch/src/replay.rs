@@ -898,4 +898,67 @@ mod tests {
         let vision = output(&r, service::VISION_INDEXES.name);
         assert_eq!((vision.compared, vision.exact), (30, 30), "{vision:#?}");
     }
+
+    /// The byte offset of the first record after the header record (magic, then the header).
+    fn after_header(bytes: &[u8]) -> usize {
+        let len = u64::from_le_bytes(bytes[9..17].try_into().unwrap()) as usize;
+        8 + 9 + len
+    }
+
+    #[test]
+    fn a_crafted_record_length_is_refused_with_the_file_the_offset_and_the_limit() {
+        let dir = tempfile::tempdir().unwrap();
+        let (file, _) = record(dir.path(), None);
+        let whole = std::fs::read(&file).unwrap();
+        let at = after_header(&whole);
+        for len in [1u64 << 40, 1 << 63] {
+            // A metadata record declaring `len` bytes right after the header.
+            let mut bytes = whole[..at].to_vec();
+            bytes.push(0x0C);
+            bytes.extend_from_slice(&len.to_le_bytes());
+            bytes.extend_from_slice(&whole[at..]);
+            let crafted = dir.path().join("crafted.mcap");
+            std::fs::write(&crafted, &bytes).unwrap();
+            let e = replay(&ReplayArgs {
+                inputs: vec![crafted.clone()],
+                graph: None,
+                json: None,
+                no_vision: false,
+            })
+            .unwrap_err();
+            let e = format!("{e:#}");
+            assert!(e.contains("crafted.mcap"), "{e}");
+            assert!(
+                e.contains(&format!(
+                    "the metadata record at byte {at}: it declares {len} bytes"
+                )),
+                "{e}"
+            );
+            assert!(
+                e.contains(&format!(
+                    "at most {} bytes",
+                    recording::limits::MAX_RECORD_BYTES
+                )),
+                "{e}"
+            );
+        }
+    }
+
+    #[test]
+    fn a_recording_cut_in_a_chunk_replays_up_to_it_and_says_where() {
+        let dir = tempfile::tempdir().unwrap();
+        let (file, _) = record(dir.path(), None);
+        let whole = std::fs::read(&file).unwrap();
+        std::fs::write(&file, &whole[..whole.len() * 2 / 3]).unwrap();
+        let r = replayed(&file);
+        assert_eq!(r.cut_off.len(), 1, "{:?}", r.cut_off);
+        assert!(
+            r.cut_off[0].contains("cut off in the chunk at byte"),
+            "{:?}",
+            r.cut_off
+        );
+        let slip = output(&r, service::SLIP_STATE.name);
+        assert!(slip.compared > 0 && slip.compared < 100, "{slip:#?}");
+        assert_eq!(slip.compared, slip.exact);
+    }
 }
