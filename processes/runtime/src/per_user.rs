@@ -223,6 +223,99 @@ fn is_deftgrip_command(cmdline: &[u8]) -> bool {
         .is_some_and(|name| name.as_bytes().starts_with(b"deftgrip"))
 }
 
+/// The graph file a process of a graph runs: the `--graph` argument of a
+/// `deftgrip-supervisor` or of a process binary started with `--process`, made absolute
+/// against the process's working folder. `None` for any other program (an observer such as
+/// `deftgrip top`, a test's probe) and for a process that is gone or not this user's to read.
+pub fn graph_file_of(pid: u32) -> Option<PathBuf> {
+    let cmdline = std::fs::read(format!("/proc/{pid}/cmdline")).ok()?;
+    let cwd = std::fs::read_link(format!("/proc/{pid}/cwd")).ok();
+    graph_file_in(&cmdline, cwd.as_deref())
+}
+
+/// [`graph_file_of`] from a `/proc/<pid>/cmdline` and the working folder.
+fn graph_file_in(cmdline: &[u8], cwd: Option<&Path>) -> Option<PathBuf> {
+    let args: Vec<&[u8]> = cmdline
+        .split(|b| *b == 0)
+        .filter(|a| !a.is_empty())
+        .collect();
+    let program = Path::new(std::ffi::OsStr::from_bytes(args.first()?));
+    let name = program.file_name()?.as_bytes();
+    let member = args
+        .iter()
+        .any(|a| *a == b"--process" || a.starts_with(b"--process="));
+    if !(name == b"deftgrip-supervisor" || (name.starts_with(b"deftgrip-") && member)) {
+        return None;
+    }
+    let value = args.iter().enumerate().find_map(|(i, a)| {
+        if *a == b"--graph" {
+            args.get(i + 1).copied()
+        } else {
+            a.strip_prefix(b"--graph=")
+        }
+    })?;
+    let path = Path::new(std::ffi::OsStr::from_bytes(value));
+    let path = if path.is_absolute() {
+        path.to_path_buf()
+    } else {
+        cwd?.join(path)
+    };
+    Some(std::fs::canonicalize(&path).unwrap_or(path))
+}
+
+/// Checks the folders of this user's iceoryx2 folder `root` (the root and every folder under
+/// it): a folder of this user open to group or others is narrowed to owner-only (0700), as
+/// [`ipc_root`] does with the root; a symbolic link, or a folder of another user, is a
+/// problem, returned in words with its path.
+pub fn check_private_folders(root: &Path) -> Vec<String> {
+    let uid = euid();
+    let mut problems = Vec::new();
+    let mut stack = vec![root.to_path_buf()];
+    while let Some(dir) = stack.pop() {
+        let meta = match std::fs::symlink_metadata(&dir) {
+            Ok(m) => m,
+            Err(e) => {
+                problems.push(format!("{}: cannot be read: {e}", dir.display()));
+                continue;
+            }
+        };
+        if meta.file_type().is_symlink() {
+            problems.push(format!(
+                "{}: is a symbolic link (a folder of this user is expected)",
+                dir.display()
+            ));
+            continue;
+        }
+        if meta.uid() != uid {
+            problems.push(format!(
+                "{}: belongs to {}, not to this user ({})",
+                dir.display(),
+                describe_user(meta.uid()),
+                describe_user(uid)
+            ));
+            continue;
+        }
+        if meta.mode() & 0o077 != 0
+            && let Err(e) = std::fs::set_permissions(&dir, std::fs::Permissions::from_mode(0o700))
+        {
+            problems.push(format!(
+                "{}: mode {:o} cannot be made owner-only: {e}",
+                dir.display(),
+                meta.mode() & 0o777
+            ));
+        }
+        let Ok(entries) = std::fs::read_dir(&dir) else {
+            continue;
+        };
+        for e in entries.flatten() {
+            if e.file_type().is_ok_and(|t| t.is_dir() || t.is_symlink()) {
+                stack.push(e.path());
+            }
+        }
+    }
+    problems
+}
+
 /// "user NAME (uid N)", or "uid N" when `/etc/passwd` does not name it.
 pub fn describe_user(uid: u32) -> String {
     match user_name(uid) {
@@ -334,6 +427,71 @@ mod tests {
         assert!(!is_deftgrip_command(b"/usr/bin/deftgrip-x/bash\0"));
         assert!(!is_deftgrip_command(b"/bin/sleep\0deftgrip\0"));
         assert!(!is_deftgrip_command(b""));
+    }
+
+    #[test]
+    fn the_graph_of_a_supervisor_or_a_graph_member_is_its_graph_argument() {
+        let dir = tempfile::tempdir().unwrap();
+        let g = dir.path().join("g.toml");
+        std::fs::write(&g, b"").unwrap();
+        let g = std::fs::canonicalize(&g).unwrap();
+        let cwd = g.parent().unwrap();
+        assert_eq!(
+            graph_file_in(
+                b"/opt/bin/deftgrip-supervisor\0--graph\0g.toml\0",
+                Some(cwd)
+            ),
+            Some(g.clone())
+        );
+        let member = format!("deftgrip-slip\0--graph={}\0--process\0slip\0", g.display());
+        assert_eq!(graph_file_in(member.as_bytes(), None), Some(g.clone()));
+        // Not a member of a graph: an observer, a binary without --process, another program.
+        assert_eq!(
+            graph_file_in(b"deftgrip\0top\0--graph\0g.toml\0", Some(cwd)),
+            None
+        );
+        assert_eq!(
+            graph_file_in(b"deftgrip-slip\0--graph\0g.toml\0", Some(cwd)),
+            None
+        );
+        assert_eq!(
+            graph_file_in(b"/bin/sh\0--graph\0g.toml\0--process\0x\0", Some(cwd)),
+            None
+        );
+        // A relative path needs the working folder.
+        assert_eq!(
+            graph_file_in(b"deftgrip-supervisor\0--graph\0g.toml\0", None),
+            None
+        );
+        assert_eq!(graph_file_of(std::process::id()), None);
+    }
+
+    #[test]
+    fn open_folders_of_this_user_are_narrowed_and_links_are_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let root = dir.path().join("root");
+        let sub = root.join("services");
+        std::fs::create_dir_all(&sub).unwrap();
+        std::fs::set_permissions(&root, std::fs::Permissions::from_mode(0o755)).unwrap();
+        std::fs::set_permissions(&sub, std::fs::Permissions::from_mode(0o777)).unwrap();
+        assert!(check_private_folders(&root).is_empty());
+        for d in [&root, &sub] {
+            assert_eq!(
+                std::fs::metadata(d).unwrap().mode() & 0o777,
+                0o700,
+                "{}",
+                d.display()
+            );
+        }
+        let elsewhere = dir.path().join("elsewhere");
+        std::fs::create_dir(&elsewhere).unwrap();
+        std::os::unix::fs::symlink(&elsewhere, root.join("nodes")).unwrap();
+        let problems = check_private_folders(&root);
+        assert_eq!(problems.len(), 1, "{problems:?}");
+        assert!(
+            problems[0].contains("nodes: is a symbolic link"),
+            "{problems:?}"
+        );
     }
 
     #[test]
