@@ -43,6 +43,13 @@ pub enum FakeEvent {
         /// Servo.
         id: u8,
     },
+    /// Hardware Error Status bits were raised on request ([`FakeBus::raise_error`]).
+    HardwareError {
+        /// Servo.
+        id: u8,
+        /// The bits raised.
+        bits: u8,
+    },
     /// A packet with a bad CRC or length arrived and was dropped.
     Corrupt,
 }
@@ -53,6 +60,9 @@ impl core::fmt::Display for FakeEvent {
             FakeEvent::Torque { id, on } => write!(f, "EVENT torque id={id} on={}", u8::from(*on)),
             FakeEvent::BusWatchdog { id } => write!(f, "EVENT bus-watchdog id={id}"),
             FakeEvent::Overload { id } => write!(f, "EVENT overload id={id}"),
+            FakeEvent::HardwareError { id, bits } => {
+                write!(f, "EVENT hardware-error id={id} bits={bits:#04x}")
+            }
             FakeEvent::Corrupt => write!(f, "EVENT corrupt"),
         }
     }
@@ -283,6 +293,24 @@ impl FakeBus {
             last_instruction_ns: now_ns,
             last_advance_ns: None,
             tx: Vec::with_capacity(64),
+        }
+    }
+
+    /// Raises Hardware Error Status `bits` on every servo, as the servo itself would on
+    /// detecting them: the alert bit goes into every status packet, and an error its
+    /// Shutdown register selects turns its torque off (only a reboot turns it on again).
+    pub fn raise_error(&mut self, bits: u8, events: &mut Vec<FakeEvent>) {
+        for s in &mut self.servos {
+            let id = s.config.id;
+            s.table[ct::HARDWARE_ERROR_STATUS as usize] |= bits;
+            events.push(FakeEvent::HardwareError { id, bits });
+            if s.table[ct::SHUTDOWN as usize] & bits != 0 && s.torque_on() {
+                s.table[ct::TORQUE_ENABLE as usize] = 0;
+                events.push(FakeEvent::Torque { id, on: false });
+                s.current = 0;
+                s.velocity_pulses_s = 0.0;
+                s.sync_present();
+            }
         }
     }
 

@@ -221,7 +221,11 @@ impl Process for Actuator {
             service::ACTUATOR_STATE,
             crate::safety::state_message(&action, &servo, applied_ns, now_ns),
         )?;
-        self.state = if servo.valid && action.safety == SafetyState::Normal {
+        // A fault (the servo bus silent, a servo hardware error) is the device's: the
+        // supervisor holds on a `Faulted` heartbeat.
+        self.state = if self.layer.faulted() {
+            ProcessState::Faulted
+        } else if servo.valid && action.safety == SafetyState::Normal {
             ProcessState::Running
         } else {
             ProcessState::Degraded

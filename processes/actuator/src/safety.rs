@@ -11,8 +11,17 @@
 //!   the hand is holding (grip force at least `holding_force_n` with the fingers stopped between
 //!   the open stop and the closed position, where only an object can stop them).
 //!   To release an object, relax first (`Force` below `holding_force_n`), then open.
-//! - **RELEASE-POWER** (torque off) only when the finger position is unknown for
-//!   `position_unknown_ms`, or when an operator asks (`ReleasePower` with cause `Operator`).
+//! - **A silent servo bus keeps the object**: when no valid servo state was read for
+//!   `position_unknown_ms`, the layer goes to HOLD at the last commanded grip and raises the
+//!   [`Fault::ServoSilent`] fault ([`FAULT_SERVO_SILENT`] in the state's `hw_error`, the
+//!   process `Faulted`). Torque stays on: the servos keep their last goals and hold by
+//!   themselves; commands are checked but change no grip until the bus answers again.
+//! - **Servo hardware errors** (the servo's Hardware Error Status, bits 0–7 of `hw_error`) are
+//!   faults, each counted at its onset ([`Fault`]), with the reaction [`HW_HOLDABLE`] and
+//!   [`HW_UNSAFE`] give them: input voltage and overload keep HOLD at the last grip; overheating,
+//!   encoder, electrical shock (and a bit the X-series does not define) turn torque off.
+//! - **RELEASE-POWER** (torque off) only when an operator asks (`ReleasePower` with cause
+//!   `Operator`) or when the servo reports a hardware error that makes holding unsafe.
 //! - The supervisor's orders ([`SafetyLayer::order`]): `Hold` keeps the last valid grip
 //!   (clamped as above) whatever the commands say until `Resume`; commands are still checked
 //!   and feed the watchdog but change no grip. `ReleasePower` is obeyed only as the rule above
@@ -21,6 +30,8 @@
 //!   that holds an object keeps its grip; torque is never turned off to attach.
 
 use serde::Deserialize;
+
+use crate::dynamixel::control_table as ct;
 use shm_types::{
     CommandCause, GripCommand, GripMode, SafetyOrderKind, SafetyReason, SafetyState, Stamp,
 };
@@ -48,7 +59,8 @@ pub struct SafetyConfig {
     pub stop_margin_rad: f32,
     /// Fastest closing speed accepted, radians per second.
     pub max_speed_rad_s: f32,
-    /// RELEASE-POWER when no servo state was read for this long, milliseconds.
+    /// A fault (HOLD at the last grip, torque kept on) when no servo state was read for this
+    /// long, milliseconds.
     pub position_unknown_ms: u64,
 }
 
@@ -157,6 +169,76 @@ impl SafetyConfig {
     }
 }
 
+/// Hardware Error Status bits (X-series e-manual, address 70; the same bits select the errors
+/// that Shutdown, address 63, turns torque off for) with which the hand can go on holding:
+///
+/// - **Input voltage** (bit 0): the supply is outside the configured voltage limits, but the
+///   motor still drives; turning torque off would drop the object for a supply that may be
+///   only a little off. HOLD at the last grip, fault raised.
+/// - **Overload** (bit 5): a persistent load above the servo's maximum output. The grip is
+///   not raised further (HOLD at the last grip: commands change no grip until the bit clears);
+///   the heat that an overload stands for is watched by the overheating error, which still
+///   turns torque off. A lower grip would risk the drop the overload does not cause.
+pub const HW_HOLDABLE: u8 = ct::HW_INPUT_VOLTAGE | ct::HW_OVERLOAD;
+
+/// Hardware Error Status bits that make holding unsafe: torque off.
+///
+/// - **Overheating** (bit 2): the internal temperature is past its limit; squeezing on heats
+///   the winding further (a default Shutdown bit: the servo has cut its torque itself).
+/// - **Electrical shock** (bit 4): a fault in the drive circuit or too little power to drive
+///   the motor; its output can no longer be trusted (a default Shutdown bit).
+/// - **Motor encoder** (bit 3): the position loop of current-based position mode runs blind and
+///   may drive the fingers anywhere up to the goal current.
+/// - Bits 1, 6 and 7, "unused, always 0" on the X-series: a servo that sets one is not the
+///   model the layer knows how to keep safe.
+pub const HW_UNSAFE: u8 = !HW_HOLDABLE;
+
+/// `hw_error` bit of the state message: no valid servo state for `position_unknown_ms`; the
+/// grip is kept (bits 0–7 are the servo's own, 8 and 9 the Dynamixel backend's).
+pub const FAULT_SERVO_SILENT: u32 = 1 << 10;
+
+/// A fault the layer reacts to; each onset is counted ([`SafetyLayer::faults`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(usize)]
+pub enum Fault {
+    /// No valid servo state for `position_unknown_ms`: HOLD at the last grip, torque on.
+    ServoSilent = 0,
+    /// Hardware Error Status input voltage (bit 0): HOLD at the last grip.
+    InputVoltage = 1,
+    /// Hardware Error Status overload (bit 5): HOLD at the last grip.
+    Overload = 2,
+    /// Hardware Error Status overheating (bit 2): torque off.
+    Overheating = 3,
+    /// Hardware Error Status motor encoder (bit 3): torque off.
+    MotorEncoder = 4,
+    /// Hardware Error Status electrical shock (bit 4): torque off.
+    ElectricalShock = 5,
+    /// A Hardware Error Status bit the X-series does not define (1, 6, 7): torque off.
+    UnknownHardware = 6,
+}
+
+/// Number of [`Fault`] kinds.
+pub const N_FAULTS: usize = 7;
+
+impl Fault {
+    /// The servo-reported faults, with their Hardware Error Status bits.
+    const HARDWARE: [(Fault, u8); 6] = [
+        (Fault::InputVoltage, ct::HW_INPUT_VOLTAGE),
+        (Fault::Overload, ct::HW_OVERLOAD),
+        (Fault::Overheating, ct::HW_OVERHEATING),
+        (Fault::MotorEncoder, ct::HW_MOTOR_ENCODER),
+        (Fault::ElectricalShock, ct::HW_ELECTRICAL_SHOCK),
+        (
+            Fault::UnknownHardware,
+            !(ct::HW_INPUT_VOLTAGE
+                | ct::HW_OVERLOAD
+                | ct::HW_OVERHEATING
+                | ct::HW_MOTOR_ENCODER
+                | ct::HW_ELECTRICAL_SHOCK),
+        ),
+    ];
+}
+
 /// What the backend read from the servos this cycle (or last read).
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct ServoState {
@@ -204,6 +286,8 @@ pub struct ServoAction {
     pub holding: bool,
     /// Whether this step's command (if any) was accepted.
     pub accepted: bool,
+    /// The layer's own fault bits ([`FAULT_SERVO_SILENT`]), for the state's `hw_error`.
+    pub fault_bits: u32,
 }
 
 /// Why a command was rejected.
@@ -260,6 +344,12 @@ pub struct SafetyLayer {
     ordered_hold: bool,
     /// Supervisor orders refused (ReleasePower not asked by an operator).
     refused_orders: u64,
+    /// Onsets of each [`Fault`].
+    faults: [u64; N_FAULTS],
+    /// The servo bus is silent (no valid state for `position_unknown_ms`).
+    silent: bool,
+    /// Hardware Error Status bits of the last valid servo state.
+    hw_bits: u8,
 }
 
 impl SafetyLayer {
@@ -281,6 +371,9 @@ impl SafetyLayer {
             input_rejections: 0,
             ordered_hold: false,
             refused_orders: 0,
+            faults: [0; N_FAULTS],
+            silent: false,
+            hw_bits: 0,
         })
     }
 
@@ -299,6 +392,7 @@ impl SafetyLayer {
         }
         self.servo = *found;
         self.last_servo_ns = Some(now_ns);
+        self.note_hardware((found.hw_error & 0xFF) as u8);
         if !found.torque_on {
             self.state = SafetyState::ReleasePower;
             return;
@@ -376,6 +470,42 @@ impl SafetyLayer {
         self.refused_orders
     }
 
+    /// Onsets of `fault` so far.
+    pub fn faults(&self, fault: Fault) -> u64 {
+        self.faults[fault as usize]
+    }
+
+    /// `true` while a fault is active: the servo bus silent, or a servo hardware error.
+    pub fn faulted(&self) -> bool {
+        self.silent || self.hw_bits != 0
+    }
+
+    /// The layer's own fault bits for the state message's `hw_error` ([`FAULT_SERVO_SILENT`]).
+    pub fn fault_bits(&self) -> u32 {
+        if self.silent { FAULT_SERVO_SILENT } else { 0 }
+    }
+
+    /// Counts the onsets of the servo's hardware errors in `bits` (its Hardware Error Status)
+    /// and logs each with its reaction.
+    fn note_hardware(&mut self, bits: u8) {
+        let new = bits & !self.hw_bits;
+        for (fault, mask) in Fault::HARDWARE {
+            if new & mask != 0 {
+                self.faults[fault as usize] += 1;
+                let reaction = if mask & HW_UNSAFE != 0 {
+                    "torque off: holding is unsafe"
+                } else {
+                    "HOLD at the last grip"
+                };
+                tracing::warn!(?fault, hw_error = bits, "servo hardware error: {reaction}");
+            }
+        }
+        if bits == 0 && self.hw_bits != 0 {
+            tracing::info!(was = self.hw_bits, "servo hardware error cleared");
+        }
+        self.hw_bits = bits;
+    }
+
     /// Whether `s` says the hand holds an object.
     pub fn is_holding(&self, s: &ServoState) -> bool {
         let c = &self.config;
@@ -397,14 +527,36 @@ impl SafetyLayer {
         if servo.valid {
             self.servo = *servo;
             self.last_servo_ns = Some(now_ns);
+            self.note_hardware((servo.hw_error & 0xFF) as u8);
         }
+        // Finger position unknown: the servo bus is silent.
+        let since_servo = now_ns.saturating_sub(
+            self.last_servo_ns
+                .unwrap_or(self.start_ns.unwrap_or(now_ns)),
+        );
+        let silent = since_servo > c.position_unknown_ms * 1_000_000;
+        if silent && !self.silent {
+            self.faults[Fault::ServoSilent as usize] += 1;
+            tracing::warn!(
+                since_servo_ms = since_servo / 1_000_000,
+                "servo bus silent: HOLD at the last grip, torque kept on"
+            );
+        } else if !silent && self.silent {
+            tracing::info!("servo bus answers again");
+        }
+        self.silent = silent;
+        // A silent bus or a servo hardware error keeps the grip as it is: commands are
+        // checked and feed the watchdog, but change no grip.
+        let frozen = self.ordered_hold || self.faulted();
+        // The servo's last valid state says whether it holds: a silent bus leaves the object
+        // where it was.
         let holding = self.is_holding(&self.servo);
 
         let mut accepted = false;
         if let Some(cmd) = command {
             match self.check(&cmd, holding) {
-                Ok(_) if self.ordered_hold => {
-                    // Feeds the watchdog; the ordered HOLD keeps the last grip.
+                Ok(_) if frozen => {
+                    // Feeds the watchdog; the HOLD keeps the last grip.
                     accepted = true;
                     self.last_command_ns = Some(now_ns);
                 }
@@ -435,13 +587,12 @@ impl SafetyLayer {
         {
             self.state = SafetyState::Hold;
         }
-        // Finger position unknown.
-        let since_servo = now_ns.saturating_sub(
-            self.last_servo_ns
-                .unwrap_or(self.start_ns.unwrap_or(now_ns)),
-        );
-        if since_servo > c.position_unknown_ms * 1_000_000 {
+        // The faults' reactions: HOLD at the last grip (silent bus, input voltage, overload),
+        // torque off for a hardware error that makes holding unsafe.
+        if self.hw_bits & HW_UNSAFE != 0 {
             self.state = SafetyState::ReleasePower;
+        } else if self.faulted() && self.state == SafetyState::Normal {
+            self.state = SafetyState::Hold;
         }
 
         let (mode, target_n, position_rad, speed_rad_s) = self.target(holding);
@@ -467,6 +618,7 @@ impl SafetyLayer {
             rejected: self.rejected_total(),
             holding,
             accepted,
+            fault_bits: self.fault_bits(),
         }
     }
 
@@ -595,7 +747,7 @@ pub fn state_message(
     s.mode = action.drive.mode.code();
     s.safety = action.safety.code();
     s.rejected = action.rejected.min(u64::from(u32::MAX)) as u32;
-    s.hw_error = servo.hw_error;
+    s.hw_error = servo.hw_error | action.fault_bits;
     s
 }
 
@@ -787,7 +939,7 @@ mod tests {
     }
 
     #[test]
-    fn release_power_only_for_an_operator_or_unknown_position() {
+    fn release_power_only_for_an_operator() {
         let mut s = layer();
         s.attach(&empty_open(), 0);
         let mut rp = cmd(GripMode::ReleasePower, 0.0, 1);
@@ -801,17 +953,144 @@ mod tests {
             (a.safety, a.drive.mode),
             (SafetyState::ReleasePower, GripMode::ReleasePower)
         );
-        // Position unknown: no valid servo state for more than 500 ms.
+    }
+
+    #[test]
+    fn a_silent_servo_bus_keeps_the_grip_with_torque_on_and_raises_a_fault() {
         let mut s = layer();
-        s.attach(&holding(3.0), 0);
+        s.attach(&empty_open(), 0);
+        s.step(Some(cmd(GripMode::Force, 3.0, 1)), &holding(3.0), 0);
+        let a = s.step(Some(cmd(GripMode::Force, 3.0, 2)), &holding(3.0), 200 * MS);
+        assert_eq!((a.drive.mode, a.drive.force_n), (GripMode::Force, 3.0));
+        // The bus stops answering at 200 ms; commands go on (one every 10 ms).
         let lost = ServoState {
             valid: false,
-            ..holding(3.0)
+            ..holding(0.0)
         };
-        let a = s.step(None, &lost, 500 * MS);
-        assert_eq!(a.safety, SafetyState::Hold);
-        let a = s.step(None, &lost, 501 * MS);
-        assert_eq!(a.safety, SafetyState::ReleasePower);
+        let mut t = 200 * MS;
+        let mut seq = 2;
+        let mut first_fault = None;
+        while t < 1200 * MS {
+            t += 10 * MS;
+            seq += 1;
+            // The grasp goes on commanding 3 N; once the fault is raised, 6 N: a command in
+            // the fault must not raise the grip.
+            let want = if first_fault.is_some() { 6.0 } else { 3.0 };
+            let a = s.step(Some(cmd(GripMode::Force, want, seq)), &lost, t);
+            if first_fault.is_some() {
+                assert_eq!((a.drive.mode, a.drive.force_n), (GripMode::Hold, 3.0));
+            }
+            assert_ne!(a.drive.mode, GripMode::ReleasePower, "torque off at {t}");
+            if a.fault_bits & FAULT_SERVO_SILENT != 0 && first_fault.is_none() {
+                first_fault = Some(t);
+                // The last grip, 3 N, kept in HOLD.
+                assert_eq!(
+                    (a.safety, a.drive.mode, a.drive.force_n),
+                    (SafetyState::Hold, GripMode::Hold, 3.0)
+                );
+                assert!(a.holding, "the last valid state held the object");
+            }
+        }
+        // 500 ms without a valid state: the fault at the first step after it (710 ms).
+        assert_eq!(first_fault, Some(710 * MS));
+        assert!(s.faulted());
+        assert_eq!(s.faults(Fault::ServoSilent), 1, "one onset, counted once");
+        let a = s.step(None, &lost, t + 10 * MS);
+        assert_eq!((a.drive.mode, a.drive.force_n), (GripMode::Hold, 3.0));
+        // The bus answers again: the fault clears; HOLD until the next valid command.
+        let a = s.step(None, &holding(3.0), t + 20 * MS);
+        assert!(!s.faulted());
+        assert_eq!(a.fault_bits, 0);
+        assert_eq!((a.safety, a.drive.force_n), (SafetyState::Hold, 3.0));
+        let a = s.step(
+            Some(cmd(GripMode::Force, 3.0, seq + 1)),
+            &holding(3.0),
+            t + 30 * MS,
+        );
+        assert_eq!(
+            (a.safety, a.drive.mode),
+            (SafetyState::Normal, GripMode::Force)
+        );
+        assert_eq!(s.faults(Fault::ServoSilent), 1);
+    }
+
+    #[test]
+    fn an_overload_holds_the_last_grip_and_an_unsafe_hardware_error_turns_torque_off() {
+        let with = |bits: u8, force_n: f32| ServoState {
+            hw_error: u32::from(bits),
+            ..holding(force_n)
+        };
+        let mut s = layer();
+        s.attach(&empty_open(), 0);
+        s.step(Some(cmd(GripMode::Force, 3.0, 1)), &holding(3.0), 0);
+        s.step(Some(cmd(GripMode::Force, 3.0, 2)), &holding(3.0), 200 * MS);
+        // Overload: HOLD at 3 N; a command to 5 N is accepted but does not raise the grip.
+        let a = s.step(
+            Some(cmd(GripMode::Force, 5.0, 3)),
+            &with(ct::HW_OVERLOAD, 3.0),
+            210 * MS,
+        );
+        assert!(a.accepted);
+        assert_eq!(
+            (a.safety, a.drive.mode, a.drive.force_n),
+            (SafetyState::Hold, GripMode::Hold, 3.0)
+        );
+        assert!(s.faulted());
+        for k in 0..10 {
+            s.step(None, &with(ct::HW_OVERLOAD, 3.0), (220 + 10 * k) * MS);
+        }
+        assert_eq!(s.faults(Fault::Overload), 1, "one onset, counted once");
+        // Input voltage as well: still held.
+        let a = s.step(
+            None,
+            &with(ct::HW_OVERLOAD | ct::HW_INPUT_VOLTAGE, 3.0),
+            400 * MS,
+        );
+        assert_eq!((a.drive.mode, a.drive.force_n), (GripMode::Hold, 3.0));
+        assert_eq!(s.faults(Fault::InputVoltage), 1);
+        // Overheating makes holding unsafe: torque off, and a command does not turn it on.
+        let a = s.step(None, &with(ct::HW_OVERHEATING, 3.0), 410 * MS);
+        assert_eq!(
+            (a.safety, a.drive.mode),
+            (SafetyState::ReleasePower, GripMode::ReleasePower)
+        );
+        let a = s.step(
+            Some(cmd(GripMode::Force, 3.0, 4)),
+            &with(ct::HW_OVERHEATING, 0.0),
+            420 * MS,
+        );
+        assert_eq!(a.drive.mode, GripMode::ReleasePower);
+        assert_eq!(s.faults(Fault::Overheating), 1);
+        // After a reboot the error is gone; torque stays off until the next valid command.
+        let off = ServoState {
+            torque_on: false,
+            ..empty_open()
+        };
+        let a = s.step(None, &off, 430 * MS);
+        assert!(!s.faulted());
+        assert_eq!(a.drive.mode, GripMode::ReleasePower);
+        let a = s.step(Some(cmd(GripMode::Force, 1.0, 5)), &off, 440 * MS);
+        assert_eq!(a.safety, SafetyState::Normal);
+        // Each unsafe bit, alone, turns torque off; each holdable one does not.
+        for (bits, off) in [
+            (ct::HW_INPUT_VOLTAGE, false),
+            (ct::HW_OVERLOAD, false),
+            (ct::HW_OVERHEATING, true),
+            (ct::HW_MOTOR_ENCODER, true),
+            (ct::HW_ELECTRICAL_SHOCK, true),
+            (1 << 1, true),
+            (1 << 7, true),
+        ] {
+            let mut s = layer();
+            s.attach(&holding(2.0), 0);
+            let a = s.step(None, &with(bits, 2.0), MS);
+            assert_eq!(
+                a.drive.mode == GripMode::ReleasePower,
+                off,
+                "bits {bits:#04x}"
+            );
+            assert!(s.faulted());
+        }
     }
 
     #[test]

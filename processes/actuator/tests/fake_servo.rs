@@ -1,19 +1,25 @@
 //! The actuator's Dynamixel backend and safety layer against the fake servo bus
 //! (`deftgrip-fake-dynamixel`) over a pseudo-terminal: closing on an object, holding it at the
 //! commanded force, HOLD on command loss, Open refused while holding, NaN and above-guard
-//! commands rejected, the Bus Watchdog trip and the overload error reported, and a restart that
-//! attaches without turning torque off.
+//! commands rejected, the Bus Watchdog trip reported, a restart that attaches without turning
+//! torque off, and the faults: a servo bus silent for 1 s while holding (the grip kept with
+//! torque on, a fault raised, recovery when it answers again), the overload bit (a fault, the
+//! grip held) and an overheating servo (torque off).
 
-use std::io::{BufRead, BufReader};
+use std::io::{BufRead, BufReader, Write};
 use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
 use std::sync::mpsc::{Receiver, RecvTimeoutError, channel};
 use std::time::{Duration, Instant};
 
 use actuator::backend::Hand;
-use actuator::backend::dynamixel::{FAULT_BUS_WATCHDOG, FingerConfig, T42Config, T42Hand};
-use actuator::dynamixel::control_table::HW_OVERLOAD;
-use actuator::safety::{Rejection, SafetyConfig, SafetyLayer, ServoAction, ServoState};
+use actuator::backend::dynamixel::{
+    FAULT_BUS_WATCHDOG, FAULT_NO_ANSWER, FingerConfig, T42Config, T42Hand,
+};
+use actuator::dynamixel::control_table::{HW_OVERHEATING, HW_OVERLOAD};
+use actuator::safety::{
+    FAULT_SERVO_SILENT, Fault, Rejection, SafetyConfig, SafetyLayer, ServoAction, ServoState,
+};
 use bytemuck::Zeroable;
 use shm_types::{CommandCause, GripCommand, GripMode, SafetyState, Stamp};
 
@@ -93,6 +99,25 @@ impl Fake {
                 Err(RecvTimeoutError::Timeout | RecvTimeoutError::Disconnected) => return false,
             }
         }
+    }
+
+    /// Injects a fault (`mute MS`, `cut MS`, `error BITS`) and waits until it is in force.
+    fn inject(&mut self, fault: &str) {
+        let stdin = self.child.stdin.as_mut().expect("stdin is piped");
+        writeln!(stdin, "{fault}")
+            .and_then(|()| stdin.flush())
+            .unwrap();
+        let want = format!("EVENT fault {fault}");
+        let want = if let Some(bits) = fault.strip_prefix("error ") {
+            format!("EVENT fault error {:#04x}", bits.parse::<u8>().unwrap())
+        } else {
+            want
+        };
+        assert!(
+            self.wait_for(&want, Duration::from_secs(2)),
+            "the fake did not confirm {fault:?}: {:?}",
+            self.events()
+        );
     }
 
     fn torque_offs(&mut self) -> usize {
@@ -306,20 +331,179 @@ fn a_bus_watchdog_trip_is_reported_and_the_grip_comes_back() {
 }
 
 #[test]
-fn an_overload_error_is_reported_and_torque_stays_off() {
+fn the_overload_bit_is_a_fault_that_holds_the_last_grip_with_torque_on() {
     let mut fake = Fake::spawn(&["--overload-after-ms", "300"]);
     let (mut rig, _) = Rig::attach(&fake, 100);
     rig.run(800, Some(GripMode::Close), 3.0);
-    let (state, _) = rig.run(600, Some(GripMode::Force), 3.0);
+    let start = Instant::now();
+    let mut seen = None;
+    while start.elapsed() < Duration::from_secs(2) {
+        let (state, action) = rig.run(10, Some(GripMode::Force), 3.0);
+        if state.hw_error & u32::from(HW_OVERLOAD) != 0 {
+            seen = Some((state, action));
+            break;
+        }
+    }
+    let (state, action) = seen.expect("the overload bit is reported");
     assert!(fake.wait_for("EVENT overload id=1", Duration::from_secs(1)));
-    assert_ne!(
-        state.hw_error & u32::from(HW_OVERLOAD),
-        0,
-        "hw_error {:#x}",
-        state.hw_error
+    // The actuator wrote Shutdown without overload at attach: the servo keeps its torque, and
+    // the safety layer holds the last grip, 3 N, as a fault.
+    assert!(state.torque_on, "{state:?}");
+    assert_eq!(
+        (action.safety, action.drive.mode, action.drive.force_n),
+        (SafetyState::Hold, GripMode::Hold, 3.0)
     );
-    assert!(!state.torque_on);
-    assert_eq!(state.force_n, 0.0);
+    assert!(rig.layer.faulted());
+    assert_eq!(rig.layer.faults(Fault::Overload), 1);
+    // A command to raise the grip is accepted (the watchdog is fed) and changes nothing; the
+    // object stays squeezed at 3 N and torque is never turned off.
+    let (state, action) = rig.run(300, Some(GripMode::Force), 5.0);
+    assert_eq!(
+        (action.drive.mode, action.drive.force_n),
+        (GripMode::Hold, 3.0)
+    );
+    assert!(
+        state.torque_on && near(state.force_n, 3.0, 0.05),
+        "{state:?}"
+    );
+    assert_eq!(
+        rig.layer.faults(Fault::Overload),
+        1,
+        "one onset, counted once"
+    );
+    assert_eq!(fake.torque_offs(), 0, "events: {:?}", fake.events());
+}
+
+#[test]
+fn an_overheating_servo_is_turned_off_and_stays_off() {
+    let mut fake = Fake::spawn(&[]);
+    let (mut rig, _) = Rig::attach(&fake, 100);
+    rig.grasp();
+    fake.inject(&format!("error {HW_OVERHEATING}"));
+    let raised = Instant::now();
+    let mut off = None;
+    while raised.elapsed() < Duration::from_secs(2) {
+        let c = rig.command(GripMode::Force, 3.0);
+        let (state, action) = rig.cycle(Some(c));
+        if action.drive.mode == GripMode::ReleasePower {
+            off = Some((raised.elapsed(), state, action));
+            break;
+        }
+    }
+    let (after, state, action) = off.expect("an overheating servo is turned off");
+    eprintln!("overheating: torque off {after:?} after the error was raised");
+    assert_eq!(action.safety, SafetyState::ReleasePower);
+    assert_ne!(state.hw_error & u32::from(HW_OVERHEATING), 0);
+    assert_eq!(rig.layer.faults(Fault::Overheating), 1);
+    // Commands go on; torque stays off while the error stands.
+    let (state, action) = rig.run(200, Some(GripMode::Force), 3.0);
+    assert_eq!(action.drive.mode, GripMode::ReleasePower);
+    assert!(!state.torque_on && state.force_n == 0.0, "{state:?}");
+    assert!(fake.torque_offs() >= 1);
+}
+
+/// Cycles with 3 N commands until the layer raises the silent-bus fault; returns when.
+fn until_silent_fault(rig: &mut Rig, since: Instant) -> (Duration, ServoState, ServoAction) {
+    while since.elapsed() < Duration::from_secs(3) {
+        let c = rig.command(GripMode::Force, 3.0);
+        let (state, action) = rig.cycle(Some(c));
+        assert_ne!(
+            action.drive.mode,
+            GripMode::ReleasePower,
+            "torque off in the silence"
+        );
+        if action.fault_bits & FAULT_SERVO_SILENT != 0 {
+            return (since.elapsed(), state, action);
+        }
+    }
+    panic!("no silent-bus fault within 3 s");
+}
+
+#[test]
+fn a_servo_bus_silent_for_1_s_while_holding_keeps_the_grip_and_recovers() {
+    let mut fake = Fake::spawn(&[]);
+    let (mut rig, _) = Rig::attach(&fake, 100);
+    let (held, _) = rig.grasp();
+    assert!(near(held.force_n, 3.0, 0.05));
+    // No answer reaches the host for 1 s; the servos still hear it.
+    fake.inject("mute 1000");
+    let muted = Instant::now();
+    let (after, state, action) = until_silent_fault(&mut rig, muted);
+    eprintln!("servo bus silent: fault {after:?} after the last answer");
+    assert!(
+        after >= Duration::from_millis(500) && after < Duration::from_millis(800),
+        "fault {after:?} after the bus went silent; position_unknown_ms is 500"
+    );
+    assert!(!state.valid && state.hw_error & FAULT_NO_ANSWER != 0);
+    assert_eq!(
+        (action.safety, action.drive.mode, action.drive.force_n),
+        (SafetyState::Hold, GripMode::Hold, 3.0)
+    );
+    assert!(rig.layer.faulted());
+    // Through the rest of the silence: HOLD at 3 N, never torque off.
+    let mut answered = None;
+    while muted.elapsed() < Duration::from_secs(3) {
+        let c = rig.command(GripMode::Force, 3.0);
+        let (state, action) = rig.cycle(Some(c));
+        assert_ne!(action.drive.mode, GripMode::ReleasePower);
+        if state.valid {
+            answered = Some((muted.elapsed(), state, action));
+            break;
+        }
+        assert_eq!(
+            (action.drive.mode, action.drive.force_n),
+            (GripMode::Hold, 3.0)
+        );
+    }
+    let (back, state, action) = answered.expect("the bus answers again after 1 s");
+    eprintln!("servo bus silent: answers again {back:?} after the silence began");
+    // The servos held by themselves: torque on, fingers on the object, 3 N.
+    assert!(
+        state.torque_on
+            && near(state.force_n, 3.0, 0.05)
+            && near(state.position_rad, OBJECT_RAD, 0.01),
+        "{state:?}"
+    );
+    assert_eq!(
+        action.fault_bits, 0,
+        "the fault clears when the bus answers"
+    );
+    assert!(!rig.layer.faulted());
+    assert_eq!(rig.layer.faults(Fault::ServoSilent), 1);
+    // The next valid command is followed again.
+    let (_, action) = rig.run(50, Some(GripMode::Force), 3.0);
+    assert_eq!(action.safety, SafetyState::Normal);
+    assert_eq!(fake.torque_offs(), 0, "events: {:?}", fake.events());
+}
+
+#[test]
+fn a_cut_servo_bus_for_1_s_keeps_torque_on_and_the_grip_comes_back() {
+    let mut fake = Fake::spawn(&[]);
+    let (mut rig, _) = Rig::attach(&fake, 100);
+    rig.grasp();
+    // Nothing gets through for 1 s: the servos' 100 ms Bus Watchdog trips and stops them.
+    fake.inject("cut 1000");
+    let cut = Instant::now();
+    let (after, _, action) = until_silent_fault(&mut rig, cut);
+    eprintln!("servo bus cut: fault {after:?} after the cut");
+    assert_eq!(
+        (action.drive.mode, action.drive.force_n),
+        (GripMode::Hold, 3.0)
+    );
+    assert!(fake.wait_for("EVENT bus-watchdog id=1", Duration::from_secs(2)));
+    // Back: the watchdog is re-armed, the held goals are written again, the grip is 3 N.
+    let mut state = ServoState::default();
+    while cut.elapsed() < Duration::from_millis(2500) {
+        let c = rig.command(GripMode::Force, 3.0);
+        state = rig.cycle(Some(c)).0;
+    }
+    assert!(rig.hand.watchdog_trips >= 1);
+    assert!(
+        state.valid && state.torque_on && near(state.force_n, 3.0, 0.05),
+        "{state:?}"
+    );
+    assert!(!rig.layer.faulted());
+    assert_eq!(fake.torque_offs(), 0, "events: {:?}", fake.events());
 }
 
 #[test]

@@ -11,7 +11,10 @@
 //!
 //! Attach (also after a restart) never turns torque off: servos found with torque on keep
 //! their goals until the safety layer's first step, and their EEPROM (operating mode, current
-//! limit) is left alone, since it can only be written with torque off.
+//! limit, Shutdown) is left alone, since it can only be written with torque off. Servos found
+//! with torque off get [`SHUTDOWN_BITS`]: the servo itself cuts its torque for the hardware
+//! errors that make holding unsafe, and keeps it for an overload, which the safety layer
+//! answers by holding the grip (`safety::HW_HOLDABLE`, `safety::HW_UNSAFE`).
 
 use std::path::PathBuf;
 use std::time::Duration;
@@ -31,6 +34,14 @@ pub const FAULT_BUS_WATCHDOG: u32 = 1 << 8;
 pub const FAULT_NO_ANSWER: u32 = 1 << 9;
 
 const LATCH_NS: u64 = 1_000_000_000;
+
+/// Shutdown (address 63) written at attach: the X-series errors that make holding unsafe
+/// (overheating, electrical shock, motor encoder: [`crate::safety::HW_UNSAFE`]), so the servo
+/// cuts its own torque for them even while the host is silent. The factory default also has
+/// overload, which would drop a held object for a load the safety layer can hold at its
+/// last grip; input voltage stays out, as in the default.
+pub const SHUTDOWN_BITS: u8 = crate::safety::HW_UNSAFE
+    & (ct::HW_OVERHEATING | ct::HW_ELECTRICAL_SHOCK | ct::HW_MOTOR_ENCODER);
 
 /// One finger's servo.
 #[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
@@ -376,6 +387,7 @@ impl Hand for T42Hand {
                     .current_units(self.config.current_limit_ma)
                     .to_le_bytes();
                 self.bus.write(id, ct::CURRENT_LIMIT, &limit)?;
+                self.bus.write(id, ct::SHUTDOWN, &[SHUTDOWN_BITS])?;
             }
         }
         self.read_status(now_ns)?;
