@@ -26,10 +26,11 @@
 //! 6. **Place** and **Release** — at the last waypoint the grip relaxes to zero force, then the
 //!    hand opens (the actuator refuses to open a hand that still holds).
 //!
-//! **SafeHold** — on the supervisor's HOLD, or when the machine starts and the actuator reports
-//! a hand that already holds (a restart of the grasp process in the middle of a pick), the arm
-//! freezes and the grip is held; the machine stays there (no Open, no new approach, and an arm
-//! that moves again is frozen again).
+//! **SafeHold** — on the supervisor's HOLD, when the actuator reports torque off or a fault
+//! while the hand holds (Grasp, Probe, Transport: see [`actuator_fault`]), or when the machine
+//! starts and the actuator reports a hand that already holds (a restart of the grasp process in
+//! the middle of a pick), the arm freezes and the grip is held; the machine stays there (no
+//! Open, no new approach, and an arm that moves again is frozen again).
 //!
 //! The machine is plain logic: [`GraspMachine::step`] takes one input and the time, and
 //! returns what to publish. It does not allocate.
@@ -95,6 +96,23 @@ pub const LOWERING_MM_S: f32 = 5.0;
 /// Actuator states in a row that must show a held grip before a machine that has not picked
 /// yet adopts it (a restarted grasp process; 5 states = 50 ms at the actuator's 100 Hz).
 pub const ADOPT_STATES: u32 = 5;
+
+/// `hw_error` bits of an `actuator/state` that are faults the actuator reacts to (it holds the
+/// grip, or turns torque off when holding is unsafe, and reports itself `Faulted`): bits 0–7,
+/// the servo's own Hardware Error Status, and bit 10, the servo bus silent for longer than the
+/// actuator's bound (`actuator::safety::FAULT_SERVO_SILENT`). Bits 8 and 9 (a Bus Watchdog trip
+/// latched for a second, one cycle without an answer) are transient and not faults.
+pub const ACTUATOR_FAULT_BITS: u32 = 0xFF | 1 << 10;
+
+/// Whether `a` says the hand no longer does what the machine commands: torque off
+/// (RELEASE-POWER, by an operator's order or for a hardware error that makes holding unsafe),
+/// or a fault of [`ACTUATOR_FAULT_BITS`] (the actuator then keeps the last grip and changes it
+/// no more). A machine that holds must not go on as if it held: it goes to SafeHold.
+pub fn actuator_fault(a: &ActuatorState) -> bool {
+    a.safety == shm_types::SafetyState::ReleasePower.code()
+        || a.mode == GripMode::ReleasePower.code()
+        || a.hw_error & ACTUATOR_FAULT_BITS != 0
+}
 
 /// `[process.params]` of the grasp process. Forces are per finger, newtons.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
@@ -375,6 +393,9 @@ pub struct GraspCounts {
     pub arm_unanswered: u32,
     /// Picks put back because the grip they needed was above what they take (`Unholdable`).
     pub unholdable: u32,
+    /// Picks held in SafeHold because the actuator reported torque off or a fault while the
+    /// hand held ([`actuator_fault`]).
+    pub actuator_faults: u32,
 }
 
 /// A motion command sent to an arm at rest, not yet answered by the arm moving.
@@ -794,6 +815,20 @@ impl GraspMachine {
                     0.0,
                 ));
             }
+            return out;
+        }
+        // The actuator reports torque off or a fault while the hand holds: the pick does not
+        // go on as if it held (no probe, no lift, no next waypoint). SafeHold, as on the
+        // supervisor's HOLD: the arm freezes and the grip is commanded as held (the actuator
+        // keeps what it can: the last grip, or torque off when holding is unsafe); the
+        // operator's resume goes back to the interrupted phase.
+        if let Input::Actuator(a) = input
+            && matches!(self.phase, Phase::Grasp | Phase::Probe | Phase::Transport)
+            && actuator_fault(&a)
+        {
+            self.counts.actuator_faults += 1;
+            self.held_from = Some(self.phase);
+            self.safe_hold(origin, now_ns, &mut out);
             return out;
         }
         match self.phase {

@@ -149,7 +149,18 @@ impl Process for Grasp {
             self.run(Input::Arm(m), now_ns, out)?;
         }
         while let Some(m) = inbox.next::<ActuatorState>(service::ACTUATOR_STATE)? {
+            let faults = self.machine.counts().actuator_faults;
+            let phase = self.machine.phase();
             self.run(Input::Actuator(m), now_ns, out)?;
+            if self.machine.counts().actuator_faults > faults {
+                tracing::error!(
+                    safety = m.safety,
+                    mode = m.mode,
+                    hw_error = m.hw_error,
+                    "the actuator reports torque off or a fault while the hand holds ({}): SafeHold, the arm frozen",
+                    phase.name()
+                );
+            }
         }
         while let Some(m) = inbox.next::<VisionEvent>(service::VISION_EVENT)? {
             self.run(Input::Vision(m), now_ns, out)?;

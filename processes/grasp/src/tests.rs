@@ -552,3 +552,129 @@ fn stop_places_the_object_in_the_hand_then_ends_the_job_and_place_waits() {
         }
     }
 }
+
+/// An actuator state of a hand holding at `force_n` with these safety, mode and `hw_error`.
+fn actuator_with(
+    force_n: f32,
+    safety: SafetyState,
+    mode: GripMode,
+    hw_error: u32,
+    t: u64,
+) -> Input {
+    let Input::Actuator(mut a) = actuator(force_n, t) else {
+        unreachable!()
+    };
+    a.safety = safety.code();
+    a.mode = mode.code();
+    a.hw_error = hw_error;
+    Input::Actuator(a)
+}
+
+#[test]
+fn torque_off_in_transport_is_a_safe_hold_that_freezes_the_arm_and_goes_no_further() {
+    let mut m = GraspMachine::new(&params(Sensing::Tactile));
+    let t = to_transport(&mut m);
+    m.step(arm_state(1, ArmMode::Moving, 0.2, t + 10 * MS), t + 10 * MS);
+    let held = m.grip_n();
+    assert!(held > 0.0);
+    // The actuator turned torque off (an overheating servo): the machine does not carry on.
+    let out = m.step(
+        actuator_with(
+            0.0,
+            SafetyState::ReleasePower,
+            GripMode::ReleasePower,
+            0x04,
+            t + 20 * MS,
+        ),
+        t + 20 * MS,
+    );
+    assert_eq!(m.phase(), Phase::SafeHold);
+    assert_eq!(out.arm.unwrap().kind, ArmCommandKind::Freeze.code());
+    let g = out.grip.unwrap();
+    assert_eq!((g.mode, g.force_n), (GripMode::Hold.code(), held));
+    assert_eq!(g.cause, CommandCause::Safety.code());
+    let e = out.phase.unwrap();
+    assert_eq!(
+        (e.from, e.to),
+        (Phase::Transport.code(), Phase::SafeHold.code())
+    );
+    assert_eq!(m.counts().actuator_faults, 1);
+    // The arm reaching the place pose does not start the place or the release: nothing opens.
+    let out = m.step(
+        arm_state(3, ArmMode::Done, 1.0, t + 2000 * MS),
+        t + 2000 * MS,
+    );
+    assert_eq!(m.phase(), Phase::SafeHold);
+    assert!(out.grip.is_none_or(|g| g.mode != GripMode::Open.code()));
+    // Further fault states change nothing and are not counted again.
+    m.step(
+        actuator_with(
+            0.0,
+            SafetyState::ReleasePower,
+            GripMode::ReleasePower,
+            0x04,
+            t + 2010 * MS,
+        ),
+        t + 2010 * MS,
+    );
+    assert_eq!(m.counts().actuator_faults, 1);
+    // The operator's resume goes back to the transport it interrupted.
+    m.step(Input::Resume, t + 3000 * MS);
+    assert_eq!(m.phase(), Phase::Transport);
+}
+
+#[test]
+fn a_servo_fault_while_holding_is_a_safe_hold_and_a_missed_answer_is_not() {
+    // One cycle without an answer (bit 9) or a Bus Watchdog trip report (bit 8): transient,
+    // the actuator does not fault on them, and the transport goes on.
+    let mut m = GraspMachine::new(&params(Sensing::Tactile));
+    let t = to_transport(&mut m);
+    for (k, bits) in [1u32 << 9, 1 << 8].into_iter().enumerate() {
+        let at = t + (10 + k as u64) * MS;
+        m.step(
+            actuator_with(1.0, SafetyState::Normal, GripMode::Force, bits, at),
+            at,
+        );
+        assert_eq!(m.phase(), Phase::Transport, "bits {bits:#x}");
+    }
+    assert_eq!(m.counts().actuator_faults, 0);
+    // The servo bus silent beyond the actuator's bound (bit 10): the grip held, the arm frozen.
+    let out = m.step(
+        actuator_with(1.0, SafetyState::Hold, GripMode::Hold, 1 << 10, t + 20 * MS),
+        t + 20 * MS,
+    );
+    assert_eq!(m.phase(), Phase::SafeHold);
+    assert_eq!(out.arm.unwrap().kind, ArmCommandKind::Freeze.code());
+    assert_eq!(m.counts().actuator_faults, 1);
+
+    // The overload bit (5) in Probe, before the lift: SafeHold, no transport starts.
+    let mut m = GraspMachine::new(&params(Sensing::Tactile));
+    let t = approach(&mut m, 0);
+    m.step(actuator(0.2, t + 100 * MS), t + 100 * MS);
+    m.step(actuator(0.99, t + 300 * MS), t + 300 * MS);
+    assert_eq!(m.phase(), Phase::Probe);
+    m.step(
+        actuator_with(
+            0.99,
+            SafetyState::Hold,
+            GripMode::Hold,
+            1 << 5,
+            t + 310 * MS,
+        ),
+        t + 310 * MS,
+    );
+    assert_eq!(m.phase(), Phase::SafeHold);
+    let out = m.step(Input::Tick, t + 1000 * MS);
+    assert!(out.arm.is_none_or(|a| a.kind != ArmCommandKind::Run.code()));
+    assert_eq!(m.phase(), Phase::SafeHold);
+
+    // Before anything is held (Close), a fault does not put the machine in SafeHold.
+    let mut m = GraspMachine::new(&params(Sensing::Tactile));
+    let t = approach(&mut m, 0);
+    m.step(
+        actuator_with(0.0, SafetyState::Hold, GripMode::Hold, 1 << 5, t + 10 * MS),
+        t + 10 * MS,
+    );
+    assert_eq!(m.phase(), Phase::Close);
+    assert_eq!(m.counts().actuator_faults, 0);
+}
