@@ -1,10 +1,13 @@
 //! `deftgrip-supervisor`: wiring of [`supervisor::Supervisor`] to the OS and iceoryx2 — the run
 //! folder, the shared-memory permission check, the command services created first, one
 //! read-only subscriber per topic, child processes in their own process group with files for
-//! their output, signals, and the summary at the end.
+//! their output and SIGTERM as their parent-death signal, signals, and the summary at the end.
+//! Neither the event log nor the summary can stop supervision: a file that cannot be written
+//! is a fault of its own ([`events_log`]).
 
 #![allow(unsafe_code)] // umask and waitpid-free signal calls through libc; each has a SAFETY note.
 
+mod events_log;
 mod watch;
 
 use std::fs::OpenOptions;
@@ -134,12 +137,11 @@ fn run(args: &Args) -> Result<ExitCode> {
         .with_context(|| format!("creating the run folder {}", run_dir.display()))?;
     let run_dir = std::fs::canonicalize(&run_dir)?;
     say("RUN_DIR", &run_dir.display().to_string());
-    let mut log = OpenOptions::new()
-        .create(true)
-        .append(true)
-        .mode(0o600)
-        .open(run_dir.join("events.jsonl"))
-        .context("opening events.jsonl")?;
+    // A log that cannot be opened or written is reported and retried, never fatal.
+    let mut log = events_log::EventLog::open(&run_dir.join("events.jsonl"));
+    if let Some(e) = &log.last_error {
+        eprintln!("deftgrip-supervisor: {e}; the run goes on without it until it can be opened");
+    }
 
     // Who is there already?
     let me = std::process::id();
@@ -151,6 +153,26 @@ fn run(args: &Args) -> Result<ExitCode> {
         eprintln!(
             "deftgrip-supervisor: another supervisor (pid {:?}) watches graph \"{}\"; not starting a second one",
             other.pid, plan.prefix
+        );
+        return Ok(ExitCode::from(EXIT_RUNNING));
+    }
+    // A graph's processes see every message under its prefix: a second, different graph on
+    // the same prefix would read and write the first one's topics.
+    if let Some((n, other)) = nodes
+        .iter()
+        .filter(|n| n.alive && n.pid != Some(me))
+        .find_map(|n| {
+            let other = runtime::per_user::graph_file_of(n.pid?)?;
+            (other != graph_path).then_some((n, other))
+        })
+    {
+        eprintln!(
+            "deftgrip-supervisor: prefix \"{}\" is in use by another graph: {} runs process \"{}\" (pid {:?}) under it; two graphs on one prefix would see each other's messages, so graph {} is not started (stop the other graph, or give this one its own prefix: [graph] prefix in the file, or {PREFIX_ENV})",
+            plan.prefix,
+            other.display(),
+            n.name,
+            n.pid,
+            graph_path.display()
         );
         return Ok(ExitCode::from(EXIT_RUNNING));
     }
@@ -195,15 +217,29 @@ fn run(args: &Args) -> Result<ExitCode> {
             "deftgrip-supervisor: refusing to run graph \"{}\": its shared memory must be owner-only and owned by this user (remove the files, or run with --fix-permissions to make them owner-only)",
             plan.prefix
         );
-        let _ = writeln!(
-            log,
-            "{}",
-            serde_json::json!({"kind": "security", "what": "insecure_shm", "detail": insecure})
+        log.write(
+            &serde_json::json!({"kind": "security", "what": "insecure_shm", "detail": insecure})
+                .to_string(),
+            clock.monotonic_ns(),
         );
         return Ok(ExitCode::from(EXIT_SECURITY));
     }
 
     let node = Node::open(&plan.prefix, &plan.supervisor_name, plan.supervisor_id)?;
+    // The first node of a prefix creates iceoryx2's node counter, which iceoryx2 opens to
+    // everyone after creating it (the umask does not apply to its explicit chmod): it is made
+    // owner-only now, before any process of the graph starts.
+    let insecure = insecure_files(&plan.prefix, false)?;
+    if !insecure.is_empty() {
+        for f in &insecure {
+            eprintln!("deftgrip-supervisor: insecure shared-memory file: {f}");
+        }
+        eprintln!(
+            "deftgrip-supervisor: refusing to run graph \"{}\": a shared-memory file of its own is open to others",
+            plan.prefix
+        );
+        return Ok(ExitCode::from(EXIT_SECURITY));
+    }
     // The command services exist, admitting one publisher, before any process starts. A
     // process killed while creating a service leaves it unfinished: the open waits it out and
     // removes it (`runtime::port::open_retrying`).
@@ -250,6 +286,9 @@ fn run(args: &Args) -> Result<ExitCode> {
         .attach_interval(Duration::from_millis(5))
         .map_err(|e| anyhow::anyhow!("waitset interval: {e:?}"))?;
     let started = clock.monotonic_ns();
+    // The fault open while the event log cannot be written.
+    let mut log_fault: Option<u64> = None;
+    let mut log_faults: Vec<u64> = Vec::new();
     let mut obs = first;
     let mut last_nodes = 0u64;
     let mut last_threads = 0u64;
@@ -381,8 +420,23 @@ fn run(args: &Args) -> Result<ExitCode> {
                 }
                 Action::Log(e) => {
                     let line = serde_json::to_string(&e)?;
-                    writeln!(log, "{line}")?;
                     say("EVENT", &line);
+                    match log.write(&line, clock.monotonic_ns()) {
+                        Some(events_log::Change::Failed(error)) => {
+                            eprintln!(
+                                "deftgrip-supervisor: {error}; dropping event lines and trying again every second"
+                            );
+                            let id = sup.events_log_failed(&error, &clock);
+                            log_fault = Some(id);
+                            log_faults.push(id);
+                        }
+                        Some(events_log::Change::Resumed { dropped }) => {
+                            if let Some(id) = log_fault.take() {
+                                sup.events_log_resumed(id, dropped, &clock);
+                            }
+                        }
+                        None => {}
+                    }
                 }
                 Action::CtlReply { id, accepted, text } => ctl.reply(id, accepted, &text),
                 Action::Exit(code) => {
@@ -392,25 +446,62 @@ fn run(args: &Args) -> Result<ExitCode> {
             }
         }
     }
-    log.flush()?;
+    // The event log's totals go with its faults into the summary.
+    for id in &log_faults {
+        sup.set_fault_detail(
+            *id,
+            format!("the event log could not be written: {}", log.describe()),
+        );
+    }
+    if log.dropped > 0 {
+        eprintln!(
+            "deftgrip-supervisor: event log {}: {}",
+            run_dir.join("events.jsonl").display(),
+            log.describe()
+        );
+    }
     let summary = sup.summary(&clock);
     let md = summary.markdown();
-    std::fs::write(run_dir.join("summary.md"), &md)?;
-    std::fs::write(
-        run_dir.join("summary.json"),
-        serde_json::to_string_pretty(&summary)?,
-    )?;
-    if !args.quiet_summary {
+    // The run is not lost with its files: what cannot be written is said, the summary is
+    // printed whatever, and the exit status stays the run's.
+    let mut unwritten = Vec::new();
+    for (name, text) in [
+        ("summary.md", md.clone()),
+        ("summary.json", serde_json::to_string_pretty(&summary)?),
+    ] {
+        if let Err(e) = write_whole(&run_dir.join(name), text.as_bytes()) {
+            eprintln!("deftgrip-supervisor: {e}; the summary is on standard output only");
+            unwritten.push(name);
+        }
+    }
+    if !args.quiet_summary || !unwritten.is_empty() {
         println!("{md}");
     }
     say("SUMMARY", &serde_json::to_string(&summary)?);
     Ok(ExitCode::from(exit_code.clamp(0, 255) as u8))
 }
 
-/// Starts one process: its own process group (a signal to the supervisor's group, or the
-/// supervisor's death, does not reach it), output appended to `<run dir>/<name>.log` (no pipe
-/// that could break), the graph's prefix and the run folder (`DEFTGRIP_RUN_DIR`) in its
-/// environment.
+/// Writes `bytes` to `path` (owner-only when created); a file left half-written by an error
+/// is removed, so that no cut-off summary stands for the run.
+fn write_whole(path: &Path, bytes: &[u8]) -> std::result::Result<(), String> {
+    let result = OpenOptions::new()
+        .create(true)
+        .write(true)
+        .truncate(true)
+        .mode(0o600)
+        .open(path)
+        .and_then(|mut f| f.write_all(bytes).and_then(|()| f.flush()));
+    result.map_err(|e| {
+        let _ = std::fs::remove_file(path);
+        format!("{} cannot be written: {e}", path.display())
+    })
+}
+
+/// Starts one process: its own process group (a signal to the supervisor's group, a Ctrl-C in
+/// its terminal, does not reach it), SIGTERM when the supervisor dies (`PR_SET_PDEATHSIG`, see
+/// docs/supervisor.md), output appended to `<run dir>/<name>.log` (no pipe that could break;
+/// discarded when that file cannot be opened), the graph's prefix and the run folder
+/// (`DEFTGRIP_RUN_DIR`) in its environment.
 fn start(graph: &Graph, plan: &Plan, i: usize, bin_dir: &Path, run_dir: &Path) -> Result<Child> {
     let p = &plan.processes[i];
     let exe = bin_dir.join(&p.binary);
@@ -421,13 +512,28 @@ fn start(graph: &Graph, plan: &Plan, i: usize, bin_dir: &Path, run_dir: &Path) -
             exe.display()
         );
     }
-    let out = OpenOptions::new()
+    let log_path = run_dir.join(format!("{}.log", p.name));
+    let (out, err) = match OpenOptions::new()
         .create(true)
         .append(true)
         .mode(0o600)
-        .open(run_dir.join(format!("{}.log", p.name)))?;
-    let err = out.try_clone()?;
-    let child = Command::new(&exe)
+        .open(&log_path)
+        .and_then(|f| Ok((f.try_clone()?, f)))
+    {
+        Ok((out, err)) => (Stdio::from(out), Stdio::from(err)),
+        Err(e) => {
+            // A full disk must not keep a process of the graph from starting.
+            eprintln!(
+                "deftgrip-supervisor: process \"{}\": {} cannot be opened ({e}); its output is discarded",
+                p.name,
+                log_path.display()
+            );
+            (Stdio::null(), Stdio::null())
+        }
+    };
+    let supervisor = std::process::id() as libc::pid_t;
+    let mut command = Command::new(&exe);
+    command
         .arg("--graph")
         .arg(&graph.path)
         .arg("--process")
@@ -436,9 +542,33 @@ fn start(graph: &Graph, plan: &Plan, i: usize, bin_dir: &Path, run_dir: &Path) -
         // Where a process writes files of the run (the recorder's MCAP files).
         .env("DEFTGRIP_RUN_DIR", run_dir)
         .stdin(Stdio::null())
-        .stdout(Stdio::from(out))
-        .stderr(Stdio::from(err))
-        .process_group(0)
+        .stdout(out)
+        .stderr(err)
+        .process_group(0);
+    // SAFETY: the closure runs in the forked child before exec and calls only prctl and
+    // getppid, which are async-signal-safe, and builds its error without allocating.
+    unsafe {
+        command.pre_exec(move || {
+            // The graph ends with its supervisor: an orderly SIGTERM, which every process of
+            // the graph takes as its stop (the actuator keeps torque on, the arm stops).
+            if libc::prctl(
+                libc::PR_SET_PDEATHSIG,
+                libc::SIGTERM as libc::c_ulong,
+                0,
+                0,
+                0,
+            ) != 0
+            {
+                return Err(std::io::Error::last_os_error());
+            }
+            // The supervisor died between the fork and the prctl: the signal will never come.
+            if libc::getppid() != supervisor {
+                return Err(std::io::Error::from_raw_os_error(libc::ESRCH));
+            }
+            Ok(())
+        })
+    };
+    let child = command
         .spawn()
         .with_context(|| format!("process \"{}\": cannot start {}", p.name, exe.display()))?;
     Ok(child)
@@ -455,7 +585,9 @@ fn process_alive(pid: u32) -> bool {
 }
 
 /// Files of the graph in shared memory (`/dev/shm`) and in iceoryx2's folder that are writable
-/// by group or others, or owned by another user. With `fix`, this user's files are made
+/// by group or others, or owned by another user, and the folders of iceoryx2's folder that are
+/// links or another user's (this user's open ones are narrowed to 0700,
+/// [`runtime::per_user::check_private_folders`]). With `fix`, this user's files are made
 /// owner-only first.
 fn insecure_files(prefix: &str, fix: bool) -> Result<Vec<String>> {
     let config = runtime::node::graph_config(prefix)?;
@@ -463,7 +595,7 @@ fn insecure_files(prefix: &str, fix: bool) -> Result<Vec<String>> {
     let name_prefix = runtime::node::file_prefix(prefix);
     // SAFETY: geteuid has no preconditions and cannot fail.
     let uid = unsafe { libc::geteuid() };
-    let mut bad = Vec::new();
+    let mut bad = runtime::per_user::check_private_folders(&root);
     let mut stack = vec![PathBuf::from("/dev/shm"), root];
     while let Some(dir) = stack.pop() {
         let Ok(entries) = std::fs::read_dir(&dir) else {

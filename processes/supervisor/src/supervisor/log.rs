@@ -95,6 +95,46 @@ impl Supervisor {
         id
     }
 
+    /// The run's event log file cannot be written: a fault (`events_log`), in the next step's
+    /// actions and in the summary. Supervision goes on; the log's lines are dropped and counted
+    /// until it works again. Returns the fault's id.
+    pub fn events_log_failed(&mut self, error: &str, clock: &dyn Clock) -> u64 {
+        let (now, wall) = (clock.monotonic_ns(), clock.wall_ns());
+        self.log(
+            EventKind::Fault,
+            "events_log",
+            None,
+            format!("the event log cannot be written: {error}"),
+            now,
+            now,
+            wall,
+            "lines dropped and counted, the file tried again every second; supervision goes on"
+                .into(),
+        )
+    }
+
+    /// The event log works again after fault `fault`, having lost `dropped` lines.
+    pub fn events_log_resumed(&mut self, fault: u64, dropped: u64, clock: &dyn Clock) {
+        let (now, wall) = (clock.monotonic_ns(), clock.wall_ns());
+        self.recovered(
+            fault,
+            None,
+            format!("the event log is written again; {dropped} lines were dropped"),
+            now,
+            now,
+            wall,
+            None,
+        );
+    }
+
+    /// Replaces the details of fault `fault` (the event log's final counts at the end of the
+    /// run, for the summary).
+    pub fn set_fault_detail(&mut self, fault: u64, detail: String) {
+        if let Some(f) = self.faults.iter_mut().find(|f| f.id == fault) {
+            f.detail = detail;
+        }
+    }
+
     /// The summary of the run so far.
     pub fn summary(&self, clock: &dyn Clock) -> crate::summary::Summary {
         use crate::summary::{Grant, ProcessReport, Summary, TopicReport};
@@ -115,7 +155,9 @@ impl Supervisor {
                 heartbeats: p.heartbeats,
                 deadline_misses: p.deadline_misses,
                 lateness_max_us: p.health.map_or(0.0, |h| h.lateness_max_ns as f64 / 1e3),
-                rejected_inputs: p.health.map_or([0; RejectReason::COUNT], |h| h.rejected),
+                rejected_inputs: p
+                    .health
+                    .map_or([0; RejectReason::COUNT], |h| h.rejected),
                 requested_cpu: pp.cpu,
                 requested_priority: pp.priority,
                 granted: p.health.map(|h| Grant {
