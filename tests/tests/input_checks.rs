@@ -154,7 +154,10 @@ fn only_the_graphs_processes_are_heard() {
         .spawn()
         .unwrap();
     let mut lines = std::io::BufReader::new(child.stdout.take().unwrap()).lines();
-    let sent = lines.by_ref().map_while(Result::ok).any(|l| l.contains("SENT"));
+    let sent = lines
+        .by_ref()
+        .map_while(Result::ok)
+        .any(|l| l.contains("SENT"));
     assert!(sent, "the child publisher never sent");
     let mut heard_by_supervisor = Vec::new();
     while let Some((s, pid)) = supervisor.receive_from(monotonic_ns()).unwrap() {
@@ -172,4 +175,111 @@ fn only_the_graphs_processes_are_heard() {
     assert_eq!(c.rejected(RejectReason::Foreign), 10);
     assert_eq!(c.accepted, 0);
     assert_eq!(supervisor.counts().rejected_total(), 0);
+}
+
+/// The children of [`a_sibling_is_heard_only_on_the_topics_the_graph_lets_it_produce`]:
+/// `DG_SIBLING_ROLE` = `consumer` (slip, hearing tactile/sample from the graph's producer
+/// `tactile` only) or a publisher named by the role (`tactile`, `impostor`).
+#[test]
+fn sibling_child() {
+    use std::io::BufRead;
+    let (Ok(prefix), Ok(role)) = (
+        std::env::var("DG_SIBLING_PREFIX"),
+        std::env::var("DG_SIBLING_ROLE"),
+    ) else {
+        return; // run as a plain test: nothing to do
+    };
+    if role == "consumer" {
+        let node = Node::open(&prefix, "slip", 4).unwrap();
+        let input: Input<TactileSample> =
+            Input::from_producers(&node, service::TACTILE_SAMPLE, None, vec!["tactile".into()])
+                .unwrap();
+        println!("READY");
+        let deadline = std::time::Instant::now() + Duration::from_secs(20);
+        let mut accepted = Vec::new();
+        while std::time::Instant::now() < deadline {
+            while let Some(s) = input.receive(monotonic_ns()).unwrap() {
+                accepted.push(s.board_seq);
+            }
+            if accepted.len() >= 5 && input.counts().rejected(RejectReason::Foreign) >= 5 {
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        println!(
+            "HEARD {:?} FOREIGN {}",
+            accepted,
+            input.counts().rejected(RejectReason::Foreign)
+        );
+        return;
+    }
+    let node = Node::open(&prefix, &role, if role == "tactile" { 3 } else { 9 }).unwrap();
+    let mut out: Output<TactileSample> = Output::new(&node, service::TACTILE_SAMPLE).unwrap();
+    let deadline = std::time::Instant::now() + Duration::from_secs(20);
+    while out.subscribers() < 1 && std::time::Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    for k in 0..5 {
+        let mut s = sample(0, monotonic_ns(), 1.0);
+        s.board_seq = if role == "tactile" { 100 + k } else { 900 + k };
+        out.send(s).unwrap();
+    }
+    println!("SENT");
+    // Stay listed as the publisher until the parent lets go.
+    let _ = std::io::stdin().lock().lines().next();
+}
+
+#[test]
+fn a_sibling_is_heard_only_on_the_topics_the_graph_lets_it_produce() {
+    use std::io::{BufRead, Write};
+    use std::process::{Command, Stdio};
+    let prefix = format!("sibling_{}", std::process::id());
+    let _files = runtime::node::GraphFilesGuard(prefix.clone());
+    let spawn = |role: &str| {
+        Command::new(std::env::current_exe().unwrap())
+            .args(["--exact", "sibling_child", "--nocapture"])
+            .env("DG_SIBLING_PREFIX", &prefix)
+            .env("DG_SIBLING_ROLE", role)
+            .stdin(Stdio::piped())
+            .stdout(Stdio::piped())
+            .spawn()
+            .unwrap()
+    };
+    let mut consumer = spawn("consumer");
+    let mut consumer_out = std::io::BufReader::new(consumer.stdout.take().unwrap()).lines();
+    assert!(
+        consumer_out
+            .by_ref()
+            .map_while(Result::ok)
+            .any(|l| l.contains("READY"))
+    );
+    let mut publishers: Vec<_> = ["tactile", "impostor"]
+        .into_iter()
+        .map(|role| {
+            let mut c = spawn(role);
+            let mut lines = std::io::BufReader::new(c.stdout.take().unwrap()).lines();
+            assert!(
+                lines
+                    .by_ref()
+                    .map_while(Result::ok)
+                    .any(|l| l.contains("SENT"))
+            );
+            (c, lines)
+        })
+        .collect();
+    let heard = consumer_out
+        .by_ref()
+        .map_while(Result::ok)
+        .find(|l| l.starts_with("HEARD"))
+        .expect("the consumer reported nothing");
+    consumer_out.for_each(drop);
+    assert!(consumer.wait().unwrap().success());
+    for (c, lines) in &mut publishers {
+        let _ = c.stdin.take().unwrap().write_all(b"\n");
+        lines.for_each(drop);
+        assert!(c.wait().unwrap().success());
+    }
+    // Both publishers are siblings of the consumer (children of this test); only the one the
+    // graph names as the topic's producer is heard.
+    assert_eq!(heard, "HEARD [100, 101, 102, 103, 104] FOREIGN 5");
 }

@@ -6,7 +6,9 @@
 //! A graph is one supervisor and the processes it spawned, so belonging is a relation in the
 //! process tree that a stranger cannot fake by naming itself: a graph process admits its own
 //! process, its parent (the supervisor, or the test or tool that started it) and its siblings
-//! (the other children of that parent); the supervisor admits itself and its children. A rogue
+//! (the other children of that parent); the supervisor admits itself and its children. Where
+//! the graph names the producers of a topic, a sibling must also be one of them (its iceoryx2
+//! node carries its process name): a graph process cannot speak on another's topic. A rogue
 //! started from a shell, a stale process of an earlier run (its supervisor is gone, so it was
 //! re-parented) and a second graph's process are none of these. An orphaned process (parent 1,
 //! or a parent other than the one it started under) admits nobody but itself: its supervisor
@@ -15,6 +17,8 @@
 //! The verdict is kept per publisher id, so the lookup — a scan of the service's publisher
 //! list and one read of `/proc/<pid>/stat` — runs once per new publisher, not per sample, and
 //! allocates nothing: it may run inside a realtime step when a producer restarts.
+
+use iceoryx2::identifiers::UniqueNodeId;
 
 use crate::node::Ipc;
 
@@ -41,9 +45,13 @@ struct Verdict {
 }
 
 /// The verdicts of one input.
-#[derive(Debug, Clone)]
+#[derive(Debug)]
 pub(crate) struct Gate {
     policy: Admission,
+    /// The processes the graph lets publish on the topic (empty: any of the graph).
+    producers: Vec<String>,
+    /// The graph's iceoryx2 config, to read a publisher's node name.
+    config: Option<iceoryx2::config::Config>,
     own_pid: u32,
     /// The parent this process started under.
     parent: u32,
@@ -56,6 +64,8 @@ impl Gate {
     pub(crate) fn new(policy: Admission) -> Self {
         Gate {
             policy,
+            producers: Vec::new(),
+            config: None,
             own_pid: std::process::id(),
             parent: parent_pid(),
             verdicts: [Verdict::default(); CACHE],
@@ -64,12 +74,25 @@ impl Gate {
         }
     }
 
+    /// Siblings must also be one of `producers` (process names), read from the node list of
+    /// `config`'s graph.
+    pub(crate) fn with_producers(
+        mut self,
+        producers: Vec<String>,
+        config: iceoryx2::config::Config,
+    ) -> Self {
+        self.producers = producers;
+        self.config = Some(config);
+        self
+    }
+
     /// The publishing process when `publisher` may publish here, `None` when it may not.
-    /// `pid_of` finds the process of a publisher id not seen before (`None`: not listed).
+    /// `node_of` finds the process and node of a publisher id not seen before (`None`: not
+    /// listed).
     pub(crate) fn admit(
         &mut self,
         publisher: u128,
-        pid_of: impl FnOnce(u128) -> Option<u32>,
+        node_of: impl FnOnce(u128) -> Option<(u32, Option<UniqueNodeId>)>,
     ) -> Option<u32> {
         if let Some(v) = self.verdicts[..self.n]
             .iter()
@@ -88,8 +111,8 @@ impl Gate {
         }
         // A publisher that left the list between its send and this receive is not cached:
         // it may be a real producer that just restarted, and it cannot send again anyway.
-        let pid = pid_of(publisher)?;
-        let admitted = self.belongs(pid);
+        let (pid, node) = node_of(publisher)?;
+        let admitted = self.belongs(pid) && self.may_produce(pid, node);
         self.remember(Verdict {
             publisher,
             pid,
@@ -106,6 +129,29 @@ impl Gate {
             self.verdicts[self.next] = v;
             self.next = (self.next + 1) % CACHE;
         }
+    }
+
+    /// Whether the publisher's node is one of the topic's producers: always for this process and
+    /// its parent (the supervisor's orders), and when the graph names none.
+    fn may_produce(&self, pid: u32, node: Option<UniqueNodeId>) -> bool {
+        if self.producers.is_empty() || pid == self.own_pid || pid == parent_pid() {
+            return true;
+        }
+        let (Some(config), Some(node)) = (&self.config, node) else {
+            return false;
+        };
+        let mut name = None;
+        let _ = iceoryx2::node::Node::<Ipc>::list(config, |state| {
+            if let iceoryx2::node::NodeState::Alive(v) = &state {
+                use iceoryx2::node::NodeView;
+                if *v.id() == node {
+                    name = v.details().as_ref().map(|d| d.name().to_string());
+                    return iceoryx2::prelude::CallbackProgression::Stop;
+                }
+            }
+            iceoryx2::prelude::CallbackProgression::Continue
+        });
+        name.is_some_and(|n| self.producers.iter().any(|p| *p == n))
     }
 
     /// Whether process `pid` belongs to this process's graph under the policy.
@@ -198,19 +244,23 @@ fn write_decimal(out: &mut [u8], mut v: u32) -> usize {
     n
 }
 
-/// The process of the publisher `publisher` of a publish-subscribe service, from its publisher
-/// list; `None` when it is no longer listed.
-pub(crate) fn publisher_pid(
+/// The process and node of the publisher `publisher` of a publish-subscribe service, from its
+/// publisher list; `None` when it is no longer listed.
+pub(crate) fn publisher_node(
     config: &iceoryx2::service::dynamic_config::publish_subscribe::DynamicConfig<
         <Ipc as iceoryx2::service::Service>::Bag,
     >,
     publisher: u128,
-) -> Option<u32> {
+) -> Option<(u32, Option<UniqueNodeId>)> {
     use iceoryx2::prelude::CallbackProgression;
     let mut pid = None;
     config.list_publishers(|d| {
         if d.publisher_id.value() == publisher {
-            pid = d.node_id.pid::<Ipc>().ok().map(|p| p.value() as u32);
+            pid = d
+                .node_id
+                .pid::<Ipc>()
+                .ok()
+                .map(|p| (p.value() as u32, Some(d.node_id)));
             CallbackProgression::Stop
         } else {
             CallbackProgression::Continue
@@ -269,26 +319,18 @@ mod tests {
     fn a_verdict_is_looked_up_once_per_publisher() {
         let mut gate = Gate::new(Admission::Children);
         let mut lookups = 0;
-        let mut pid_of = |_| {
+        let me = std::process::id();
+        let mut node_of = |_| {
             lookups += 1;
-            Some(1) // init: never a child of this test
+            Some((1, None)) // init: never a child of this test
         };
-        assert_eq!(gate.admit(7, &mut pid_of), None);
-        assert_eq!(gate.admit(7, &mut pid_of), None);
-        assert_eq!(
-            gate.admit(8, |_| Some(std::process::id())),
-            Some(std::process::id())
-        );
-        assert_eq!(
-            gate.admit(8, |_| panic!("cached")),
-            Some(std::process::id())
-        );
+        assert_eq!(gate.admit(7, &mut node_of), None);
+        assert_eq!(gate.admit(7, &mut node_of), None);
+        assert_eq!(gate.admit(8, |_| Some((me, None))), Some(me));
+        assert_eq!(gate.admit(8, |_| panic!("cached")), Some(me));
         assert_eq!(lookups, 1);
         // Unlisted publishers are refused and asked again next time.
         assert_eq!(gate.admit(9, |_| None), None);
-        assert_eq!(
-            gate.admit(9, |_| Some(std::process::id())),
-            Some(std::process::id())
-        );
+        assert_eq!(gate.admit(9, |_| Some((me, None))), Some(me));
     }
 }

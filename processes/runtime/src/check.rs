@@ -6,7 +6,8 @@
 //! Two bounds keep a forged or corrupt stamp from doing lasting harm. An `origin_ns` later than
 //! the receiver's clock by more than [`FUTURE_TOLERANCE_NS`] is rejected (`Future`): every
 //! process of a graph stamps from one `CLOCK_MONOTONIC`, and such a stamp would never turn
-//! stale. A sequence number more than [`MAX_SEQ_JUMP`] ahead of the last one accepted from its
+//! stale. A receiver passes the time its step began, which messages published since then are
+//! later than; so a stamp ahead of that time is judged again against the clock read now. A sequence number more than [`MAX_SEQ_JUMP`] ahead of the last one accepted from its
 //! publisher is rejected (`Jump`) without moving the sequence, so one message with
 //! `seq = u64::MAX` cannot make every later message of the real publisher look repeated. A
 //! publisher that really jumped is followed again after [`JUMP_RESYNC`] jumps in a row.
@@ -85,6 +86,8 @@ struct SourceSeq {
 #[derive(Debug, Clone)]
 pub struct InputCheck {
     max_age_ns: Option<u64>,
+    /// The receiver's clock, read when a stamp is ahead of the `now_ns` it was given.
+    clock: fn() -> u64,
     sources: [SourceSeq; MAX_SOURCES],
     n_sources: usize,
     counts: InputCounts,
@@ -95,10 +98,17 @@ impl InputCheck {
     pub fn new(max_age: Option<std::time::Duration>) -> Self {
         InputCheck {
             max_age_ns: max_age.map(|d| d.as_nanos() as u64),
+            clock: crate::clock::monotonic_ns,
             sources: [SourceSeq::default(); MAX_SOURCES],
             n_sources: 0,
             counts: InputCounts::default(),
         }
+    }
+
+    /// The same checks with another clock (a virtual one, or a test's).
+    pub fn with_clock(mut self, clock: fn() -> u64) -> Self {
+        self.clock = clock;
+        self
     }
 
     /// The counters so far.
@@ -143,7 +153,9 @@ impl InputCheck {
     }
 
     fn sequence_and_age(&mut self, stamp: &Stamp, now_ns: u64) -> Result<(), RejectReason> {
-        if stamp.origin_ns > now_ns.saturating_add(FUTURE_TOLERANCE_NS) {
+        if stamp.origin_ns > now_ns.saturating_add(FUTURE_TOLERANCE_NS)
+            && stamp.origin_ns > (self.clock)().saturating_add(FUTURE_TOLERANCE_NS)
+        {
             return Err(RejectReason::Future);
         }
         if let Some(max_age) = self.max_age_ns {
@@ -311,8 +323,11 @@ mod tests {
 
     #[test]
     fn an_origin_in_the_future_is_rejected_and_a_late_sample_still_turns_stale() {
-        let mut c = InputCheck::new(Some(Duration::from_millis(20)));
-        let now = 1_000 * MS;
+        fn clock() -> u64 {
+            1_000 * MS
+        }
+        let mut c = InputCheck::new(Some(Duration::from_millis(20))).with_clock(clock);
+        let now = clock();
         // One hour ahead: never stale by age, so only the future check can catch it.
         assert_eq!(
             c.check(&sample(1, now + 3_600_000 * MS), now),
@@ -327,8 +342,10 @@ mod tests {
             c.check(&sample(3, now + 2 * MS), now),
             Err(RejectReason::Future)
         );
+        // A step that began earlier: judged against the clock now.
+        assert_eq!(c.check(&sample(4, now), now - 5 * MS), Ok(()));
         // Without a max_age the future check still holds.
-        let mut unbounded = InputCheck::new(None);
+        let mut unbounded = InputCheck::new(None).with_clock(clock);
         assert_eq!(
             unbounded.check(&sample(1, u64::MAX), now),
             Err(RejectReason::Future)

@@ -20,7 +20,6 @@ use iceoryx2::prelude::ZeroCopySend;
 use shm_types::service::{Payload, Topic};
 use shm_types::{FrameHeader, Message, RejectReason};
 
-use crate::admission::Admission;
 use crate::contract::{FrameRef, Inbox, Outbox, PortError, Process, StepError, Wake};
 use crate::cycle::{Flow, loop_stats, run_periodic, run_triggered};
 use crate::liveness::Liveness;
@@ -171,20 +170,23 @@ fn message_type(topic: &Topic) -> Result<&'static str, OpenError> {
     }
 }
 
+/// Opens an input of a graph process: only the graph's processes are heard, and of its siblings
+/// only the `producers` of the topic (DESIGN §5).
 fn open_input(
     node: &Node,
     topic: Topic,
     max_age: Option<Duration>,
+    producers: Vec<String>,
 ) -> Result<Box<dyn AnyInput>, OpenError> {
     if topic.payload == Payload::Frame {
         return Ok(Box::new(FramePort {
             topic,
-            input: FrameInput::admitting(node, topic, max_age, Admission::Graph)?,
+            input: FrameInput::from_producers(node, topic, max_age, producers)?,
         }));
     }
     let name = message_type(&topic)?;
     shm_types::with_message_type!(name, T => {
-        Ok(Box::new(Input::<T>::admitting(node, topic, max_age, Admission::Graph)?) as Box<dyn AnyInput>)
+        Ok(Box::new(Input::<T>::from_producers(node, topic, max_age, producers)?) as Box<dyn AnyInput>)
     }, else Err(OpenError::UnknownType {
         service: topic.name.to_string(),
         type_name: name,
@@ -346,7 +348,16 @@ pub fn run<P: Process>(ctx: &ProcessCtx) -> Result<(), RuntimeError> {
         .spec
         .inputs
         .iter()
-        .map(|i| open_input(&ctx.node, i.topic, i.max_age))
+        .map(|i| {
+            let producers = ctx
+                .graph
+                .processes
+                .iter()
+                .filter(|p| p.outputs.contains(&i.topic))
+                .map(|p| p.name.clone())
+                .collect();
+            open_input(&ctx.node, i.topic, i.max_age, producers)
+        })
         .collect::<Result<_, _>>()?;
     // Only the outputs the entry lists are opened (a real arm's entry leaves out the world's
     // drive, which it must not hold); a send on a declared output the graph does not connect

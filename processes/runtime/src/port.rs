@@ -17,7 +17,7 @@ use iceoryx2::service::builder::publish_subscribe::{
 use shm_types::service::{Payload, Topic};
 use shm_types::{FrameHeader, Message, RejectReason, Stamp};
 
-use crate::admission::{Admission, Gate, publisher_pid};
+use crate::admission::{Admission, Gate, publisher_node};
 use crate::check::{InputCheck, InputCounts};
 use crate::clock::monotonic_ns;
 use crate::error::{OpenError, ReceiveError, SendError};
@@ -335,6 +335,28 @@ impl<T: Message + ZeroCopySend> Input<T> {
         max_age: Option<core::time::Duration>,
         admission: Admission,
     ) -> Result<Self, OpenError> {
+        Self::open(node, topic, max_age, Gate::new(admission))
+    }
+
+    /// [`Input::admitting`] with [`Admission::Graph`], where a sibling must also be one of
+    /// `producers`, the processes the graph lets publish on `topic` (empty: any).
+    pub fn from_producers(
+        node: &Node,
+        topic: Topic,
+        max_age: Option<core::time::Duration>,
+        producers: Vec<String>,
+    ) -> Result<Self, OpenError> {
+        let gate =
+            Gate::new(Admission::Graph).with_producers(producers, node.iceoryx().config().clone());
+        Self::open(node, topic, max_age, gate)
+    }
+
+    fn open(
+        node: &Node,
+        topic: Topic,
+        max_age: Option<core::time::Duration>,
+        gate: Gate,
+    ) -> Result<Self, OpenError> {
         check_type::<T>(node, &topic)?;
         let service = pubsub::<T>(node, &topic)?;
         let subscriber = service
@@ -351,7 +373,7 @@ impl<T: Message + ZeroCopySend> Input<T> {
             subscriber,
             listener,
             check: RefCell::new(InputCheck::new(max_age)),
-            gate: RefCell::new(Gate::new(admission)),
+            gate: RefCell::new(gate),
             topic,
         })
     }
@@ -393,7 +415,7 @@ impl<T: Message + ZeroCopySend> Input<T> {
             };
             let publisher = sample.header().publisher_id().value();
             let Some(pid) = self.gate.borrow_mut().admit(publisher, |id| {
-                publisher_pid(self.service.dynamic_config(), id)
+                publisher_node(self.service.dynamic_config(), id)
             }) else {
                 self.check.borrow_mut().reject(RejectReason::Foreign);
                 continue;
@@ -551,6 +573,28 @@ impl FrameInput {
         max_age: Option<core::time::Duration>,
         admission: Admission,
     ) -> Result<Self, OpenError> {
+        Self::open(node, topic, max_age, Gate::new(admission))
+    }
+
+    /// [`FrameInput::admitting`] with [`Admission::Graph`] and the topic's `producers` (see
+    /// [`Input::from_producers`]).
+    pub fn from_producers(
+        node: &Node,
+        topic: Topic,
+        max_age: Option<core::time::Duration>,
+        producers: Vec<String>,
+    ) -> Result<Self, OpenError> {
+        let gate =
+            Gate::new(Admission::Graph).with_producers(producers, node.iceoryx().config().clone());
+        Self::open(node, topic, max_age, gate)
+    }
+
+    fn open(
+        node: &Node,
+        topic: Topic,
+        max_age: Option<core::time::Duration>,
+        gate: Gate,
+    ) -> Result<Self, OpenError> {
         if topic.payload != Payload::Frame {
             return Err(OpenError::MessageTopic {
                 service: full(node, &topic),
@@ -571,7 +615,7 @@ impl FrameInput {
             subscriber,
             listener,
             check: RefCell::new(InputCheck::new(max_age)),
-            gate: RefCell::new(Gate::new(admission)),
+            gate: RefCell::new(gate),
         })
     }
 
@@ -602,7 +646,7 @@ impl FrameInput {
                 .gate
                 .borrow_mut()
                 .admit(publisher, |id| {
-                    publisher_pid(self.service.dynamic_config(), id)
+                    publisher_node(self.service.dynamic_config(), id)
                 })
                 .is_some();
             if admitted {
