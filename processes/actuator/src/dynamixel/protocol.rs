@@ -629,19 +629,88 @@ mod tests {
         assert!(!StatusError(0x07).alert());
     }
 
+    /// A runner of `CASES` cases from a fixed seed: the same inputs on every run.
+    fn seeded(seed: u8) -> proptest::test_runner::TestRunner {
+        use proptest::test_runner::{Config, RngAlgorithm, TestRng, TestRunner};
+        TestRunner::new_with_rng(
+            Config::with_cases(CASES),
+            TestRng::from_seed(RngAlgorithm::ChaCha, &[seed; 32]),
+        )
+    }
+
+    /// Cases of each seeded property test.
+    const CASES: u32 = 10_000;
+
+    /// Arbitrary bytes, and arbitrary bytes after a valid header: the status parser returns,
+    /// never panics, and what it accepts stays inside the bytes it was given.
+    #[test]
+    fn the_status_parser_holds_on_10000_seeded_byte_strings() {
+        use proptest::prelude::*;
+        use std::sync::atomic::{AtomicU64, Ordering};
+        let cases = AtomicU64::new(0);
+        let bytes = (
+            any::<bool>(),
+            proptest::collection::vec(any::<u8>(), 0..600),
+        )
+            .prop_map(|(with_header, tail)| {
+                let mut b = if with_header {
+                    HEADER.to_vec()
+                } else {
+                    Vec::new()
+                };
+                b.extend_from_slice(&tail);
+                b
+            });
+        seeded(3)
+            .run(&bytes, |b| {
+                cases.fetch_add(1, Ordering::Relaxed);
+                if let Ok((status, used)) = parse_status(&b) {
+                    prop_assert!(used <= b.len());
+                    prop_assert!(status.data().len() < MAX_PARAMS);
+                }
+                Ok(())
+            })
+            .unwrap();
+        assert!(cases.load(Ordering::Relaxed) >= u64::from(CASES));
+    }
+
+    /// Every status packet a servo can send parses back to its ID, error byte and data, and
+    /// the same packet with one bit flipped anywhere is refused (CRC-16 catches every
+    /// single-bit error; a flipped header or length is no packet).
+    #[test]
+    fn status_packets_survive_encode_and_parse_and_a_flipped_bit_is_refused_10000_seeded() {
+        use proptest::prelude::*;
+        use std::sync::atomic::{AtomicU64, Ordering};
+        let cases = AtomicU64::new(0);
+        let status = (
+            0u8..=MAX_ID,
+            any::<u8>(),
+            proptest::collection::vec(any::<u8>(), 0..MAX_PARAMS - 1),
+            any::<proptest::sample::Index>(),
+            0u8..8,
+        );
+        seeded(5)
+            .run(&status, |(id, error, data, at, bit)| {
+                cases.fetch_add(1, Ordering::Relaxed);
+                let bytes = packet(id, Instruction::Status, &[&[error], &data]);
+                let (s, used) = parse_status(&bytes)
+                    .map_err(|e| TestCaseError::fail(format!("{bytes:02x?} refused: {e}")))?;
+                prop_assert_eq!(used, bytes.len());
+                prop_assert_eq!((s.id, s.error.0), (id, error));
+                prop_assert_eq!(s.data(), &data[..]);
+                let mut flipped = bytes.clone();
+                flipped[at.index(bytes.len())] ^= 1 << bit;
+                prop_assert!(
+                    parse_status(&flipped).is_err(),
+                    "a flipped bit was accepted: {flipped:02x?}"
+                );
+                Ok(())
+            })
+            .unwrap();
+        assert!(cases.load(Ordering::Relaxed) >= u64::from(CASES));
+    }
+
     proptest::proptest! {
-        #[test]
-        fn the_status_parser_never_panics_on_arbitrary_bytes(bytes in proptest::collection::vec(proptest::num::u8::ANY, 0..600)) {
-            let _ = parse_status(&bytes);
-        }
-
-        #[test]
-        fn the_parser_never_panics_after_a_valid_header(tail in proptest::collection::vec(proptest::num::u8::ANY, 0..600)) {
-            let mut bytes = HEADER.to_vec();
-            bytes.extend_from_slice(&tail);
-            let _ = parse_status(&bytes);
-        }
-
         #[test]
         fn any_parameters_survive_encode_and_parse(id in 0u8..=MAX_ID, params in proptest::collection::vec(proptest::num::u8::ANY, 0..MAX_PARAMS)) {
             let bytes = packet(id, Instruction::Write, &[&params]);
