@@ -26,6 +26,11 @@
 //!   `max_duration_s` ([`recording::writer`]). SIGTERM closes the open file with its summary section. Chunks
 //!   are small (`chunk_kb`) and finished at least every `flush_ms`, so a file cut off by SIGKILL
 //!   is readable up to its last complete chunk ([`recording::read`]).
+//! - **A full disk.** A write the file system refuses stops the recording and nothing else:
+//!   the recorder logs [`stopped_message`] once, reports `Faulted` in its heartbeat (the
+//!   supervisor logs a device fault and goes on without it, the recorder being never
+//!   critical), reads no input any more and stays alive, so that it is not restarted into the
+//!   same full disk. What the open file holds up to its last finished chunk stays readable.
 
 #![forbid(unsafe_code)]
 
@@ -270,8 +275,63 @@ impl RecorderParams {
     }
 }
 
+/// What the recorder logs when the file system refused a write (`why`), after `written`
+/// messages: that it stopped, that the graph goes on, and what brings the recording back.
+pub fn stopped_message(why: &str, written: u64) -> String {
+    format!(
+        "recording stopped: {why}; {written} messages were written before; the graph goes on without a recording (heartbeat state Faulted); restart the recorder once the disk has room"
+    )
+}
+
+/// `e` and every error under it, joined with ": " (an MCAP write error names the file and
+/// the record; the OS error that made it, "No space left on device", is its source).
+pub fn error_chain(e: &dyn std::error::Error) -> String {
+    let mut text = e.to_string();
+    let mut source = e.source();
+    while let Some(s) = source {
+        let part = s.to_string();
+        if !text.contains(&part) {
+            text.push_str(": ");
+            text.push_str(&part);
+        }
+        source = s.source();
+    }
+    text
+}
+
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn an_error_chain_ends_with_the_os_error() {
+        #[derive(Debug)]
+        struct Outer(std::io::Error);
+        impl std::fmt::Display for Outer {
+            fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+                f.write_str("r-000.mcap: message: I/O error")
+            }
+        }
+        impl std::error::Error for Outer {
+            fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+                Some(&self.0)
+            }
+        }
+        let e = Outer(std::io::Error::from_raw_os_error(28));
+        let text = super::error_chain(&e);
+        assert!(
+            text.starts_with("r-000.mcap: message: I/O error: No space left on device"),
+            "{text}"
+        );
+    }
+
+    #[test]
+    fn the_stop_message_says_why_how_much_and_that_the_graph_goes_on() {
+        let m = super::stopped_message("/run/r-000.mcap: message: No space left on device", 42);
+        assert!(m.starts_with("recording stopped: /run/r-000.mcap"), "{m}");
+        assert!(m.contains("42 messages were written before"), "{m}");
+        assert!(m.contains("the graph goes on"), "{m}");
+        assert!(m.contains("Faulted"), "{m}");
+    }
+
     use super::*;
 
     #[test]

@@ -2,6 +2,12 @@
 //! One read-only input per `[[process.input]]` entry, polled every `period_ms`; compressed
 //! frames are encoded on a thread of their own ([`Encoder`]); the files are closed when the
 //! loop ends (SIGTERM, SIGINT).
+//!
+//! A file that cannot be written (a full disk, a folder gone) stops the recording, not the
+//! process: the recorder says so once in its log, reports `Faulted` in its heartbeat from
+//! then on (the supervisor logs a device fault and goes on without it: the recorder is never
+//! critical), stops reading its inputs (iceoryx2 overwrites what it leaves, publishers never
+//! wait for it) and keeps its heartbeat going, so nothing restarts it into the same full disk.
 
 use std::collections::BTreeMap;
 use std::process::ExitCode;
@@ -36,7 +42,10 @@ fn main() -> ExitCode {
 struct Sink<'a> {
     recording: &'a mut Recording,
     buf: Vec<u8>,
+    /// An input that could not be read: the process's failure.
     failure: Option<RuntimeError>,
+    /// A write the file system refused: the recording's end.
+    disk: Option<String>,
 }
 
 impl Sink<'_> {
@@ -49,11 +58,11 @@ impl Sink<'_> {
 
     /// Writes `data`.
     fn write_bytes(&mut self, channel: usize, seq: u64, log_ns: u64, publish_ns: u64, data: &[u8]) {
-        if self.failure.is_some() {
+        if self.disk.is_some() {
             return;
         }
         if let Err(e) = self.recording.write(channel, seq, log_ns, publish_ns, data) {
-            self.failure = Some(RuntimeError::Process(e.to_string()));
+            self.disk = Some(recorder::error_chain(&e));
         }
     }
 }
@@ -555,19 +564,28 @@ fn run(ctx: &ProcessCtx) -> Result<(), RuntimeError> {
         max_duration_ns: (params.max_duration_s * 1e9) as u64,
     };
     let mut recording = Recording::new(options, channels, session, graph_text);
-    let first = recording
-        .open(monotonic_ns())
-        .map_err(|e| RuntimeError::Process(e.to_string()))?
-        .to_path_buf();
-    tracing::info!(
-        process = %ctx.spec.name,
-        "recording {} topics to {} (frames: 1 in {}, as {}; violations: {})",
-        taps.len(),
-        first.display(),
-        params.frame_every,
-        params.frame_store().name(),
-        params.violations
-    );
+    // Why the recording stopped, once it has.
+    let mut stopped: Option<String> = None;
+    match recording.open(monotonic_ns()) {
+        Ok(first) => tracing::info!(
+            process = %ctx.spec.name,
+            "recording {} topics to {} (frames: 1 in {}, as {}; violations: {})",
+            taps.len(),
+            first.display(),
+            params.frame_every,
+            params.frame_store().name(),
+            params.violations
+        ),
+        Err(e) => {
+            let why = recorder::error_chain(&e);
+            tracing::error!(
+                process = %ctx.spec.name,
+                "{}",
+                recorder::stopped_message(&why, 0)
+            );
+            stopped = Some(why);
+        }
+    }
 
     let mut liveness = Liveness::new(&ctx.node, ctx.grant.clone())?;
     let mut loop_stats = loop_stats();
@@ -592,7 +610,7 @@ fn run(ctx: &ProcessCtx) -> Result<(), RuntimeError> {
                        stats: &mut SessionStats,
                        buf: &mut Vec<u8>,
                        now: u64|
-     -> Result<(), RuntimeError> {
+     -> Result<(), String> {
         for t in taps {
             t.report(stats);
         }
@@ -600,11 +618,10 @@ fn run(ctx: &ProcessCtx) -> Result<(), RuntimeError> {
         stats.file_index = recording.file_index();
         stats.file_messages = recording.file_messages();
         buf.clear();
-        serde_json::to_writer(&mut *buf, stats)
-            .map_err(|e| RuntimeError::Process(format!("stats: {e}")))?;
+        serde_json::to_writer(&mut *buf, stats).map_err(|e| format!("stats: {e}"))?;
         recording
             .write(stats_channel, stats.cycles, now, now, buf)
-            .map_err(|e| RuntimeError::Process(e.to_string()))
+            .map_err(|e| recorder::error_chain(&e))
     };
 
     let exit = run_periodic(
@@ -614,39 +631,45 @@ fn run(ctx: &ProcessCtx) -> Result<(), RuntimeError> {
         &mut loop_stats,
         |tick, lstats| {
             let start = monotonic_ns();
-            let mut sink = Sink {
-                recording: &mut recording,
-                buf: std::mem::take(&mut sink_buf),
-                failure: None,
-            };
-            for (t, s) in taps.iter_mut().zip(session_stats.topics.iter_mut()) {
-                let n = t.drain(params.max_per_cycle, &mut sink, s);
-                if n >= params.max_per_cycle {
-                    session_stats.capped_cycles += 1;
+            // A stopped recording reads nothing: its inputs' queues overwrite their oldest.
+            let mut disk: Option<String> = None;
+            let mut result = Ok(());
+            if stopped.is_none() {
+                let mut sink = Sink {
+                    recording: &mut recording,
+                    buf: std::mem::take(&mut sink_buf),
+                    failure: None,
+                    disk: None,
+                };
+                for (t, s) in taps.iter_mut().zip(session_stats.topics.iter_mut()) {
+                    let n = t.drain(params.max_per_cycle, &mut sink, s);
+                    if n >= params.max_per_cycle {
+                        session_stats.capped_cycles += 1;
+                    }
                 }
+                sink_buf = std::mem::take(&mut sink.buf);
+                result = sink.failure.take().map_or(Ok(()), Err);
+                disk = sink.disk.take();
             }
-            sink_buf = std::mem::take(&mut sink.buf);
-            let mut result = sink.failure.take().map_or(Ok(()), Err);
             session_stats.cycles += 1;
             let now = monotonic_ns();
             session_stats.max_cycle_us = session_stats.max_cycle_us.max((now - start) / 1000);
-            if result.is_ok() && now >= next_stats {
+            if stopped.is_none() && disk.is_none() && now >= next_stats {
                 next_stats = now + STATS_NS;
-                result = write_stats(
+                disk = write_stats(
                     &mut recording,
                     &taps,
                     &mut session_stats,
                     &mut sink_buf,
                     now,
-                );
+                )
+                .err();
             }
-            if result.is_ok() && now >= next_flush {
+            if stopped.is_none() && disk.is_none() && now >= next_flush {
                 next_flush = now + params.flush_ms * 1_000_000;
-                result = recording
-                    .flush()
-                    .map_err(|e| RuntimeError::Process(e.to_string()));
-                if result.is_ok() && recording.should_rotate(now) {
-                    result = write_stats(
+                disk = recording.flush().err().map(|e| recorder::error_chain(&e));
+                if disk.is_none() && recording.should_rotate(now) {
+                    disk = write_stats(
                         &mut recording,
                         &taps,
                         &mut session_stats,
@@ -656,7 +679,7 @@ fn run(ctx: &ProcessCtx) -> Result<(), RuntimeError> {
                     .and_then(|()| {
                         let closed = recording
                             .close(&session_stats)
-                            .map_err(|e| RuntimeError::Process(e.to_string()))?;
+                            .map_err(|e| recorder::error_chain(&e))?;
                         if let Some((path, bytes)) = closed {
                             tracing::info!("closed {} ({bytes} bytes)", path.display());
                         }
@@ -664,15 +687,33 @@ fn run(ctx: &ProcessCtx) -> Result<(), RuntimeError> {
                         recording
                             .open(now)
                             .map(|_| ())
-                            .map_err(|e| RuntimeError::Process(e.to_string()))
-                    });
+                            .map_err(|e| recorder::error_chain(&e))
+                    })
+                    .err();
                 }
+            }
+            if let Some(why) = disk {
+                let written: u64 = session_stats.topics.iter().map(|t| t.written).sum();
+                tracing::error!(
+                    process = %ctx.spec.name,
+                    "{}",
+                    recorder::stopped_message(&why, written)
+                );
+                // What the open file holds up to its last finished chunk stays readable; its
+                // summary cannot be written either, so it is let go without one.
+                let _ = recording.close(&session_stats);
+                stopped = Some(why);
             }
             counts.clear();
             counts.extend(taps.iter().map(|t| t.counts()));
             if result.is_ok() {
                 reported.loop_count = lstats.loop_count;
-                result = liveness.tick(tick.now_ns, ProcessState::Running, &reported, &counts);
+                let state = if stopped.is_some() {
+                    ProcessState::Faulted
+                } else {
+                    ProcessState::Running
+                };
+                result = liveness.tick(tick.now_ns, state, &reported, &counts);
             }
             match result {
                 Ok(()) => Flow::Continue,
@@ -685,31 +726,39 @@ fn run(ctx: &ProcessCtx) -> Result<(), RuntimeError> {
     );
     // Write what the taps still hold (frames being compressed, violations being counted),
     // then close the file whatever ended the loop, so what was recorded stays readable.
-    let mut sink = Sink {
-        recording: &mut recording,
-        buf: std::mem::take(&mut sink_buf),
-        failure: None,
-    };
-    for (t, s) in taps.iter_mut().zip(session_stats.topics.iter_mut()) {
-        t.finish(&mut sink, s);
-    }
-    sink_buf = std::mem::take(&mut sink.buf);
-    if let Some(e) = sink.failure.take() {
-        failure.get_or_insert(e);
-    }
     let now = monotonic_ns();
-    let closing = write_stats(
-        &mut recording,
-        &taps,
-        &mut session_stats,
-        &mut sink_buf,
-        now,
-    )
-    .and_then(|()| {
-        recording
-            .close(&session_stats)
-            .map_err(|e| RuntimeError::Process(e.to_string()))
-    });
+    let closing = if stopped.is_none() {
+        let mut sink = Sink {
+            recording: &mut recording,
+            buf: std::mem::take(&mut sink_buf),
+            failure: None,
+            disk: None,
+        };
+        for (t, s) in taps.iter_mut().zip(session_stats.topics.iter_mut()) {
+            t.finish(&mut sink, s);
+        }
+        sink_buf = std::mem::take(&mut sink.buf);
+        if let Some(e) = sink.failure.take() {
+            failure.get_or_insert(e);
+        }
+        match sink.disk.take() {
+            Some(why) => Err(why),
+            None => write_stats(
+                &mut recording,
+                &taps,
+                &mut session_stats,
+                &mut sink_buf,
+                now,
+            )
+            .and_then(|()| {
+                recording
+                    .close(&session_stats)
+                    .map_err(|e| recorder::error_chain(&e))
+            }),
+        }
+    } else {
+        Ok(None)
+    };
     let elapsed_s = (now - started_ns) as f64 / 1e9;
     let written: u64 = session_stats.topics.iter().map(|t| t.written).sum();
     let bytes: u64 = session_stats.topics.iter().map(|t| t.bytes).sum();
@@ -747,12 +796,19 @@ fn run(ctx: &ProcessCtx) -> Result<(), RuntimeError> {
             t.decimated
         );
     }
+    if let Some(why) = &stopped {
+        tracing::warn!("the recording had stopped: {why}");
+    }
     if let Some(e) = failure {
         return Err(e);
     }
     exit?;
-    if let Some((path, size)) = closing? {
-        tracing::info!("closed {} ({size} bytes)", path.display());
+    match closing {
+        Ok(Some((path, size))) => tracing::info!("closed {} ({size} bytes)", path.display()),
+        Ok(None) => {}
+        // The last file could not be finished: what it holds up to its last chunk stays; the
+        // process ends as asked, not with an error the supervisor would restart it for.
+        Err(why) => tracing::error!("the last file could not be finished: {why}"),
     }
     Ok(())
 }
