@@ -1487,6 +1487,14 @@ fn sigstop_of_slip_and_actuator_for_50_ms_500_ms_and_5_s() {
 }
 
 #[test]
+fn sigstop_of_tactile_grasp_arm_and_world_for_500_ms_stalls_holds_and_resumes() {
+    let _turn = one_cell_at_a_time();
+    for process in ["tactile", "grasp", "arm", "world"] {
+        eprintln!("{:?}", sigstop(process, Duration::from_millis(500)));
+    }
+}
+
+#[test]
 fn bad_samples_and_setpoints_in_transport_are_refused() {
     let _turn = one_cell_at_a_time();
     eprintln!("{:?}", bad_data());
@@ -1537,6 +1545,9 @@ fn fault_table() {
         for ms in [50, 500, 5000] {
             rows.push(sigstop(process, Duration::from_millis(ms)));
         }
+    }
+    for process in ["tactile", "grasp", "arm", "world"] {
+        rows.push(sigstop(process, Duration::from_millis(500)));
     }
     rows.push(slip_spike());
     rows.push(bad_data());
