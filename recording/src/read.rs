@@ -557,13 +557,17 @@ impl<E, F: FnMut(&RecordedMessage<'_>) -> Result<(), E>> FileReader<'_, '_, E, F
 
     /// A zstd chunk, decompressed by the `mcap` crate's sans-io reader with a record length
     /// limit of the chunk's declared (and checked) size: no record inside it can make the
-    /// reader reserve more.
+    /// reader reserve more. The chunk is one zstd frame, as the recorder writes it; when the
+    /// frame declares its content size, that size must be the chunk's.
     fn zstd_chunk(
         &mut self,
         offset: usize,
         whole: &[u8],
         header: &ChunkHeader<'_>,
     ) -> Result<(), ReadError> {
+        if header.records.is_empty() && header.uncompressed_size == 0 {
+            return Ok(());
+        }
         let path = self.path;
         let err = |what: String| ReadError::Malformed {
             path: path.to_path_buf(),

@@ -180,3 +180,17 @@ fn a_file_cut_in_its_last_record_is_read_up_to_it_and_says_where() {
     assert!(!info.complete);
     assert!(largest < SMALL_BYTES, "{largest}");
 }
+
+#[test]
+fn empty_chunks_hold_no_records_and_are_no_error() {
+    let mut f = support::file_start();
+    f.extend(support::chunk("zstd", 0, &[]));
+    f.extend(support::chunk("", 0, &[]));
+    let mut inner = support::schema(1, "s", b"{}");
+    inner.extend(support::channel(1, 1, "t"));
+    inner.extend(support::message(1, 1, 1, b"{}"));
+    f.extend(support::chunk("", inner.len() as u64, &inner));
+    let (got, _) = read(&f);
+    let (info, n) = got.unwrap();
+    assert_eq!((n, info.per_topic["t"]), (1, 1));
+}
