@@ -122,6 +122,8 @@ pub struct ProcessSpec {
     pub outputs: Vec<Topic>,
     /// Services it reads, with their maximum age.
     pub inputs: Vec<InputSpec>,
+    /// 1-based line of the entry's `[[process]]` header in the file.
+    pub line: usize,
     /// Kind-specific settings, read by the process itself with [`Graph::params`].
     params: toml::Table,
     params_span: Range<usize>,
@@ -895,6 +897,7 @@ impl Graph {
             deadline,
             outputs,
             inputs,
+            line: line_col(cx.source, sp.span().start).0,
             params,
             params_span,
         })
@@ -948,8 +951,9 @@ impl Graph {
     }
 
     /// An error about `key` (a path below `[process.params]`, "." or "" for the table) of
-    /// `process`, at the line of the key's last part inside the table when it is written there.
-    fn params_error(&self, process: &ProcessSpec, key: &str, message: String) -> ConfigError {
+    /// `process`, at the line of the key's last part inside the table when it is written there
+    /// (checks that relate the params of several processes locate their errors with it).
+    pub fn params_error(&self, process: &ProcessSpec, key: &str, message: String) -> ConfigError {
         let leaf = key.rsplit('.').next().unwrap_or("").to_string();
         // The params table and its sub-tables (`[process.params.safety]`), up to the next
         // array entry (`[[process]]`, `[[process.input]]`, `[[chain]]`).

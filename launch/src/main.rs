@@ -215,9 +215,7 @@ fn check(paths: &[PathBuf]) -> Result<ExitCode> {
         let loaded = Graph::load(path)
             .map_err(anyhow::Error::from)
             .and_then(|g| {
-                for p in &g.processes {
-                    params_check::check(&g, p)?;
-                }
+                params_check::graph(&g)?;
                 let model = delays::DelayModel::beside(&g)?;
                 Ok((g, model))
             });
