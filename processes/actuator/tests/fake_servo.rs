@@ -530,3 +530,159 @@ fn a_restarted_actuator_attaches_without_turning_torque_off() {
     );
     assert_eq!(fake.torque_offs(), 0, "events: {:?}", fake.events());
 }
+
+/// The `actuator` process itself (dynamixel backend) on the fake servo, driven cycle by cycle:
+/// what it publishes on `actuator/state` and the state its heartbeats carry.
+struct ProcessRig {
+    actuator: actuator::process::Actuator,
+    inbox: runtime::contract::Mailbox,
+    out: runtime::contract::Sent,
+    seq: u64,
+}
+
+impl ProcessRig {
+    fn new(fake: &Fake) -> ProcessRig {
+        use runtime::contract::Process;
+        let text = format!(
+            r#"
+[graph]
+name = "actuator-fake"
+prefix = "actuator_fake"
+
+[[process]]
+name = "actuator"
+kind = "actuator"
+backend = "dynamixel"
+trigger = "grasp/grip_command"
+outputs = ["actuator/state"]
+[[process.input]]
+service = "grasp/grip_command"
+[process.params]
+cycle_ms = 10
+[process.params.dynamixel]
+port = "{}"
+timeout_ms = 20
+bus_watchdog_ms = 100
+status_every = 5
+fingers = [ {{ id = 1, open_pulse = 2048 }}, {{ id = 2, open_pulse = 2048 }} ]
+
+[[process]]
+name = "grasp"
+kind = "grasp"
+period = "10 ms"
+outputs = ["grasp/grip_command"]
+"#,
+            fake.port.display()
+        );
+        let g = runtime::Graph::parse(std::path::Path::new("fake.toml"), &text, None, 2)
+            .expect("the graph parses");
+        let entry = g.processes.iter().find(|p| p.kind == "actuator").unwrap();
+        let params: actuator::ActuatorParams = g.checked_params(entry).expect("params pass");
+        ProcessRig {
+            actuator: actuator::process::Actuator::new(&params, entry).expect("the hand opens"),
+            inbox: runtime::contract::Mailbox::default(),
+            out: runtime::contract::Sent::default(),
+            seq: 0,
+        }
+    }
+
+    /// One 10 ms cycle with a `mode` command at `force_n`; the state it published.
+    fn cycle(&mut self, mode: GripMode, force_n: f32) -> shm_types::ActuatorState {
+        use runtime::contract::{Process, Wake};
+        use shm_types::{AnyMessage, Message, service};
+        self.seq += 1;
+        let now = runtime::monotonic_ns();
+        let mut c = GripCommand::zeroed();
+        c.stamp = Stamp {
+            seq: self.seq,
+            origin_ns: now,
+            ..Stamp::default()
+        };
+        c.mode = mode.code();
+        c.cause = CommandCause::Phase.code();
+        c.force_n = force_n;
+        c.speed_rad_s = 2.0;
+        self.inbox.deliver(service::GRIP_COMMAND.name, c.wrap());
+        self.out.begin(now);
+        self.actuator
+            .step(Wake::Input, now, &mut self.inbox, &mut self.out)
+            .expect("a step never fails on a silent bus");
+        std::thread::sleep(Duration::from_millis(10));
+        self.out
+            .messages
+            .iter()
+            .find_map(|(t, m)| match m {
+                AnyMessage::ActuatorState(s) if *t == service::ACTUATOR_STATE.name => Some(*s),
+                _ => None,
+            })
+            .expect("every cycle publishes the hand's state")
+    }
+
+    fn heartbeat_state(&self) -> shm_types::ProcessState {
+        runtime::contract::Process::state(&self.actuator)
+    }
+}
+
+#[test]
+fn the_actuator_process_says_faulted_in_its_heartbeat_and_hand_state_while_the_bus_is_silent() {
+    use shm_types::ProcessState;
+    let mut fake = Fake::spawn(&[]);
+    let mut p = ProcessRig::new(&fake);
+    let start = Instant::now();
+    while start.elapsed() < Duration::from_millis(1000) {
+        p.cycle(GripMode::Close, 3.0);
+    }
+    let mut s = p.cycle(GripMode::Force, 3.0);
+    for _ in 0..20 {
+        s = p.cycle(GripMode::Force, 3.0);
+    }
+    assert!(near(s.force_n, 3.0, 0.05), "{s:?}");
+    assert_eq!(p.heartbeat_state(), ProcessState::Running);
+
+    fake.inject("mute 1000");
+    let muted = Instant::now();
+    let mut faulted = None;
+    while muted.elapsed() < Duration::from_secs(3) {
+        let s = p.cycle(GripMode::Force, 3.0);
+        if p.heartbeat_state() == ProcessState::Faulted {
+            faulted = Some((muted.elapsed(), s));
+            break;
+        }
+    }
+    let (after, s) = faulted.expect("the heartbeat says Faulted");
+    eprintln!("actuator process: Faulted {after:?} after the bus went silent");
+    assert_ne!(
+        s.hw_error & FAULT_SERVO_SILENT,
+        0,
+        "the hand state says so: {s:?}"
+    );
+    assert_eq!(
+        (s.safety, s.mode),
+        (SafetyState::Hold.code(), GripMode::Hold.code())
+    );
+    let mut recovered = None;
+    while muted.elapsed() < Duration::from_secs(4) {
+        let s = p.cycle(GripMode::Force, 3.0);
+        if p.heartbeat_state() != ProcessState::Faulted {
+            recovered = Some((muted.elapsed(), s));
+            break;
+        }
+        assert_eq!(
+            s.mode,
+            GripMode::Hold.code(),
+            "torque kept on, grip held: {s:?}"
+        );
+    }
+    let (back, s) = recovered.expect("the fault clears when the bus answers");
+    eprintln!("actuator process: fault cleared {back:?} after the silence began");
+    assert!(back >= Duration::from_millis(1000), "cleared at {back:?}");
+    assert_eq!(s.hw_error & FAULT_SERVO_SILENT, 0);
+    assert!(
+        near(s.force_n, 3.0, 0.05),
+        "the servos held by themselves: {s:?}"
+    );
+    let s = p.cycle(GripMode::Force, 3.0);
+    assert_eq!(s.safety, SafetyState::Normal.code());
+    assert_eq!(p.heartbeat_state(), ProcessState::Running);
+    assert_eq!(fake.torque_offs(), 0, "events: {:?}", fake.events());
+}
