@@ -316,6 +316,38 @@ pub fn check_private_folders(root: &Path) -> Vec<String> {
     problems
 }
 
+/// The iceoryx2 config files iceoryx2 0.10 reads by itself when a process first asks for its
+/// global config (`Config::global_config`), in its order: `config/iceoryx2.toml` in the
+/// working folder, `<home>/.config/iceoryx2/iceoryx2.toml` (the home in `/etc/passwd`),
+/// `/etc/iceoryx2/iceoryx2.toml` — those that exist. The first one that parses is used by
+/// every process started in this working folder by this user.
+pub fn implicit_iceoryx2_configs() -> Vec<PathBuf> {
+    let mut candidates = vec![PathBuf::from("config/iceoryx2.toml")];
+    if let Some(home) = home_of(euid()) {
+        candidates.push(home.join(".config/iceoryx2/iceoryx2.toml"));
+    }
+    candidates.push(PathBuf::from("/etc/iceoryx2/iceoryx2.toml"));
+    candidates
+        .into_iter()
+        .filter(|p| p.is_file())
+        .map(|p| std::fs::canonicalize(&p).unwrap_or(p))
+        .collect()
+}
+
+/// The home folder `/etc/passwd` gives `uid`.
+fn home_of(uid: u32) -> Option<PathBuf> {
+    let passwd = std::fs::read_to_string("/etc/passwd").ok()?;
+    passwd.lines().find_map(|line| {
+        let fields: Vec<&str> = line.split(':').collect();
+        let id: u32 = fields.get(2)?.parse().ok()?;
+        if id == uid {
+            fields.get(5).map(PathBuf::from)
+        } else {
+            None
+        }
+    })
+}
+
 /// "user NAME (uid N)", or "uid N" when `/etc/passwd` does not name it.
 pub fn describe_user(uid: u32) -> String {
     match user_name(uid) {
@@ -491,6 +523,18 @@ mod tests {
         assert!(
             problems[0].contains("nodes: is a symbolic link"),
             "{problems:?}"
+        );
+    }
+
+    #[test]
+    fn root_has_a_home_for_the_user_config_file() {
+        assert_eq!(home_of(0), Some(PathBuf::from("/root")));
+        assert!(
+            implicit_iceoryx2_configs()
+                .iter()
+                .all(|p| p.is_absolute() && p.is_file()),
+            "{:?}",
+            implicit_iceoryx2_configs()
         );
     }
 

@@ -66,6 +66,12 @@ struct Args {
     /// `deftgrip run` prints a short one of its own).
     #[arg(long)]
     quiet_summary: bool,
+    /// Accept the iceoryx2 config file that iceoryx2 finds by itself (config/iceoryx2.toml in
+    /// the working folder, ~/.config/iceoryx2/iceoryx2.toml, /etc/iceoryx2/iceoryx2.toml) for
+    /// every process of the graph; without it, such a file refuses the start. The graph's
+    /// iceoryx2 folder and file prefix come from deftgrip whatever the file says.
+    #[arg(long, value_name = "FILE")]
+    iceoryx2_config: Option<PathBuf>,
 }
 
 fn main() -> ExitCode {
@@ -91,6 +97,32 @@ fn run(args: &Args) -> Result<ExitCode> {
     // Owner-only for every file this process and its children create (DESIGN §5).
     // SAFETY: umask only sets the process's file mode creation mask; it cannot fail.
     unsafe { libc::umask(0o077) };
+    // iceoryx2 reads a config file it finds by itself in every process (the first of
+    // config/iceoryx2.toml here, the user's, the system's): only one given explicitly counts.
+    let implicit = runtime::per_user::implicit_iceoryx2_configs();
+    let explicit = args
+        .iceoryx2_config
+        .as_ref()
+        .map(|p| std::fs::canonicalize(p).unwrap_or_else(|_| p.clone()));
+    match (implicit.first(), &explicit) {
+        (Some(found), None) => {
+            eprintln!(
+                "deftgrip-supervisor: iceoryx2 would read {} in every process of the graph and change its shared-memory settings without the graph saying so; remove the file, or accept it with --iceoryx2-config {}",
+                found.display(),
+                found.display()
+            );
+            return Ok(ExitCode::from(EXIT_CONFIG));
+        }
+        (found, Some(given)) if found != Some(given) => {
+            eprintln!(
+                "deftgrip-supervisor: --iceoryx2-config {}: iceoryx2 reads {} in this working folder, not this file (it takes the first of config/iceoryx2.toml, ~/.config/iceoryx2/iceoryx2.toml, /etc/iceoryx2/iceoryx2.toml); put the file there, or drop the option",
+                given.display(),
+                found.map_or("no config file".to_string(), |f| f.display().to_string())
+            );
+            return Ok(ExitCode::from(EXIT_CONFIG));
+        }
+        _ => {}
+    }
     let clock = SystemClock;
     let graph_path = std::fs::canonicalize(&args.graph)
         .with_context(|| format!("graph file {}", args.graph.display()))?;

@@ -147,3 +147,64 @@ fn a_second_graph_on_a_prefix_in_use_is_refused_with_the_name_of_the_first() {
     signal(a.id(), libc::SIGTERM);
     assert!(wait_for(&mut a, Duration::from_secs(30)).is_some());
 }
+
+#[test]
+fn an_iceoryx2_config_in_the_working_folder_refuses_the_start_unless_given_explicitly() {
+    let cell = Cell::new("ioxcfg", LIMIT);
+    let g = cell.graph("smoke.toml", &smoke(50, "", "50 ms", ""));
+    let work = cell.path("work");
+    std::fs::create_dir_all(work.join("config")).unwrap();
+    // What would move the graph's files elsewhere and under another name.
+    std::fs::write(
+        work.join("config/iceoryx2.toml"),
+        "[global]\nroot-path = \"/tmp/dg-elsewhere/\"\nprefix = \"elsewhere_\"\n",
+    )
+    .unwrap();
+    let run = |name: &str, extra: &[&str]| {
+        let out = std::process::Command::new(common::SUPERVISOR)
+            .arg("--graph")
+            .arg(&g)
+            .arg("--run-dir")
+            .arg(cell.path(name))
+            .arg("--quiet-summary")
+            .args(extra)
+            .current_dir(&work)
+            .env("DEFTGRIP_PREFIX", &cell.prefix)
+            .env("DEFTGRIP_BIN_DIR", common::bin_dir())
+            .stdin(std::process::Stdio::null())
+            .output()
+            .unwrap();
+        (
+            out.status.code(),
+            String::from_utf8_lossy(&out.stderr).to_string(),
+        )
+    };
+    let (code, stderr) = run("refused", &[]);
+    assert_eq!(code, Some(2), "{stderr}");
+    let found = std::fs::canonicalize(work.join("config/iceoryx2.toml")).unwrap();
+    assert!(
+        stderr.contains(&format!("iceoryx2 would read {}", found.display())),
+        "{stderr}"
+    );
+    assert!(stderr.contains("--iceoryx2-config"), "{stderr}");
+    assert!(
+        cell::graph_files(&cell.prefix).is_empty(),
+        "the refused start created files"
+    );
+    // Another file than the one iceoryx2 reads is refused too: it could not be honoured.
+    let other = cell.path("other.toml");
+    std::fs::write(&other, "").unwrap();
+    let (code, stderr) = run("other", &["--iceoryx2-config", other.to_str().unwrap()]);
+    assert_eq!(code, Some(2), "{stderr}");
+    assert!(stderr.contains("not this file"), "{stderr}");
+    // Accepted explicitly, the graph runs, and its files stay in this user's iceoryx2 folder
+    // under the graph's prefix.
+    let (code, stderr) = run("accepted", &["--iceoryx2-config", "config/iceoryx2.toml"]);
+    assert_eq!(code, Some(0), "{stderr}");
+    assert!(!std::path::Path::new("/tmp/dg-elsewhere").exists());
+    let s: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(cell.path("accepted").join("summary.json")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(s["stop_reason"], "the job is done", "{s}");
+}
