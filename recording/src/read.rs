@@ -1067,6 +1067,19 @@ fn jpeg_info(data: &[u8]) -> Result<ImageInfo, String> {
     }
 }
 
+/// The width and height a PNG's IHDR or a JPEG's SOF declares, read before anything decodes
+/// the image; `None` for data that is neither (no PNG signature, no JPEG SOI marker).
+pub fn declared_image_size(data: &[u8]) -> Option<Result<(u32, u32), String>> {
+    let info = if data.starts_with(&[0x89, b'P', b'N', b'G']) {
+        png_info(data)
+    } else if data.starts_with(&[0xFF, 0xD8]) {
+        jpeg_info(data)
+    } else {
+        return None;
+    };
+    Some(info.map(|i| (i.width, i.height)))
+}
+
 /// Decodes the PNG or JPEG `data` of a compressed frame (OpenCV's `imdecode`) into the pixels
 /// `header` describes: its pixel format (an rgb8 frame swapped back from OpenCV's BGR) and its
 /// stride (row padding zero), `stride_bytes × height_px` bytes.

@@ -167,8 +167,23 @@ pub fn image_files_matching(
     Ok(files.into_iter().map(|(_, p)| p).collect())
 }
 
+/// Reads one image of a folder. A PNG's or JPEG's declared size is checked against the
+/// camera's limits before OpenCV decodes it (a PNG header declaring 70000×70000 px would have
+/// it reserve 14.7 GB); other formats are left to OpenCV's own pixel limit.
 fn read_image(path: &Path) -> Result<Mat, CameraError> {
-    let m = imgcodecs::imread(path, imgcodecs::IMREAD_COLOR)
+    let bytes =
+        std::fs::read(path).map_err(|e| open_err(path, format!("cannot read the image: {e}")))?;
+    if let Some(declared) = recording::read::declared_image_size(&bytes) {
+        let (w, h) = declared.map_err(|what| open_err(path, what))?;
+        crate::check_frame_size((w, h)).map_err(|what| {
+            open_err(
+                path,
+                format!("the image declares {w}×{h} px in its header: {what}"),
+            )
+        })?;
+    }
+    let data = Mat::from_slice(&bytes).map_err(|e| cv_err(&path.display().to_string(), e))?;
+    let m = imgcodecs::imdecode(&data, imgcodecs::IMREAD_COLOR)
         .map_err(|e| cv_err(&path.display().to_string(), e))?;
     if m.empty() {
         return Err(open_err(

@@ -245,6 +245,27 @@ fn a_jpeg_declaring_another_size_than_its_frame_is_refused_before_opencv_decodes
     assert!(e.contains("the jpeg image is 8×4"), "{e}");
 }
 
+#[test]
+fn a_folder_image_declaring_70000_by_70000_is_refused_before_opencv_decodes_it() {
+    let (_, _, mut png, _) = small_images();
+    png[16..20].copy_from_slice(&70_000u32.to_be_bytes());
+    png[20..24].copy_from_slice(&70_000u32.to_be_bytes());
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(dir.path().join("a.png"), &png).unwrap();
+    let before = largest();
+    let e = FileSource::open(dir.path(), None, false)
+        .unwrap_err()
+        .to_string();
+    assert!(largest() <= before.max(1 << 20), "{}", largest());
+    assert!(e.contains("a.png"), "{e}");
+    assert!(
+        e.contains(
+            "declares 70000×70000 px in its header: 70000×70000 px is outside the camera's limits"
+        ),
+        "{e}"
+    );
+}
+
 fn runner(seed: u8) -> TestRunner {
     TestRunner::new_with_rng(
         Config {
