@@ -181,3 +181,82 @@ impl Process for Tactile {
         );
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use runtime::contract::{Mailbox, Sent};
+    use serialport::SerialPort;
+    use shm_types::AnyMessage;
+    use std::io::Write;
+    use std::time::{Duration, Instant};
+
+    /// A serial tactile process on the slave end of a pseudo-terminal.
+    fn serial_process(device: &str) -> Tactile {
+        let text = format!(
+            "[graph]\nname = \"t\"\nprefix = \"tactile_process_test\"\n\n[[process]]\nname = \"tactile\"\nkind = \"tactile\"\nbackend = \"serial\"\noutputs = [\"tactile/sample\"]\nperiod = \"10 ms\"\n[process.params]\ndevice = \"{device}\"\nsilent_ms = 100\n"
+        );
+        let g = runtime::Graph::parse(std::path::Path::new("t.toml"), &text, None, 2).unwrap();
+        let entry = &g.processes[0];
+        let params: TactileParams = g.checked_params(entry).unwrap();
+        Tactile::new(&params, entry).unwrap()
+    }
+
+    /// One release: the forces it published, if any.
+    fn release(t: &mut Tactile, inbox: &mut Mailbox, out: &mut Sent) -> Option<Vec<f32>> {
+        let now = runtime::monotonic_ns();
+        out.begin(now);
+        t.step(Wake::Release, now, inbox, out).unwrap();
+        out.messages.iter().find_map(|(_, m)| match m {
+            AnyMessage::TactileSample(s) => Some(s.forces().to_vec()),
+            _ => None,
+        })
+    }
+
+    #[test]
+    fn the_sampler_publishes_no_implausible_force_and_reports_a_garbage_stream_faulted() {
+        let (mut master, slave) = serialport::TTYPort::pair().expect("a pseudo-terminal pair");
+        let mut t = serial_process(&slave.name().unwrap());
+        let (mut inbox, mut out) = (Mailbox::default(), Sent::default());
+        let start = Instant::now();
+        while !t.state().eq(&ProcessState::Running) {
+            assert!(
+                start.elapsed() < Duration::from_secs(5),
+                "the board never opened"
+            );
+            release(&mut t, &mut inbox, &mut out);
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        // A good line, then 1e30 N: only the good one is published.
+        master.write_all(b"1,1000,1.5,2.5\n").unwrap();
+        std::thread::sleep(Duration::from_millis(30));
+        assert_eq!(release(&mut t, &mut inbox, &mut out), Some(vec![1.5, 2.5]));
+        master.write_all(b"2,2000,1e30,2.5\n").unwrap();
+        std::thread::sleep(Duration::from_millis(30));
+        assert_eq!(release(&mut t, &mut inbox, &mut out), None);
+        // Garbage only, every 10 ms: the heartbeat state turns Faulted, nothing is published.
+        let garbage = Instant::now();
+        let mut faulted = None;
+        while garbage.elapsed() < Duration::from_secs(2) {
+            master.write_all(b"\xff\xfe,zz\n").unwrap();
+            std::thread::sleep(Duration::from_millis(10));
+            assert_eq!(release(&mut t, &mut inbox, &mut out), None);
+            if t.state() == ProcessState::Faulted {
+                faulted = Some(garbage.elapsed());
+                break;
+            }
+        }
+        let after = faulted.expect("a garbage stream is a lost board");
+        assert!(
+            after < Duration::from_millis(300),
+            "Faulted after {after:?}"
+        );
+        assert_eq!(t.published(), 1);
+        // Valid lines again: Running, publishing.
+        master.write_all(b"3,3000,1.0,1.0\n").unwrap();
+        std::thread::sleep(Duration::from_millis(50));
+        assert_eq!(release(&mut t, &mut inbox, &mut out), Some(vec![1.0, 1.0]));
+        assert_eq!(t.state(), ProcessState::Running);
+        drop(slave);
+    }
+}

@@ -626,12 +626,36 @@ mod tests {
             Just(String::new()),
             proptest::collection::vec(any::<u8>(), 0..12)
                 .prop_map(|b| String::from_utf8_lossy(&b).into_owned()),
-        ];
-        let line = (
-            proptest::collection::vec(field, 0..40),
-            prop_oneof![Just(""), Just("\r"), Just(",")],
-            2usize..=MAX_TACTELS,
-        )
+        ]
+        .boxed();
+        // A force field: mostly inside the board's range, sometimes anything.
+        let force = prop_oneof![
+            8 => (-1.0f32..=20.0).prop_map(|v| v.to_string()),
+            1 => any::<f32>().prop_map(|v| v.to_string()),
+            1 => field.clone(),
+        ]
+        .boxed();
+        // Half the lines have the protocol's shape (seq, t_us and n forces), half any count
+        // of any fields.
+        let line = (2usize..=MAX_TACTELS, any::<bool>())
+            .prop_flat_map(move |(n, shaped)| {
+                let fields = if shaped {
+                    (
+                        any::<u32>().prop_map(|v| v.to_string()),
+                        any::<u64>().prop_map(|v| v.to_string()),
+                        proptest::collection::vec(force.clone(), n..=n),
+                    )
+                        .prop_map(|(seq, t, f)| [vec![seq, t], f].concat())
+                        .boxed()
+                } else {
+                    proptest::collection::vec(field.clone(), 0..40).boxed()
+                };
+                (
+                    fields,
+                    prop_oneof![Just(""), Just("\r"), Just(",")],
+                    Just(n),
+                )
+            })
             .prop_map(|(fields, end, n)| (fields.join(",") + end, n));
         let accepted = AtomicU64::new(0);
         let cases = AtomicU64::new(0);
@@ -650,6 +674,12 @@ mod tests {
             })
             .unwrap();
         assert!(cases.load(Ordering::Relaxed) >= u64::from(CASES));
+        // The acceptance property was exercised, and refusals too.
+        let accepted_n = accepted.load(Ordering::Relaxed);
+        assert!(
+            (500..u64::from(CASES) / 2).contains(&accepted_n),
+            "{accepted_n} lines accepted"
+        );
 
         // Well-formed lines: every one parses to the values written.
         let good = (
