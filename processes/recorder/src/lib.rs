@@ -316,7 +316,7 @@ mod tests {
             }
         }
         let e = Outer(std::io::Error::from_raw_os_error(28));
-        let text = super::error_chain(&e);
+        let text = error_chain(&e);
         assert!(
             text.starts_with("r-000.mcap: message: I/O error: No space left on device"),
             "{text}"
@@ -325,7 +325,7 @@ mod tests {
 
     #[test]
     fn the_stop_message_says_why_how_much_and_that_the_graph_goes_on() {
-        let m = super::stopped_message("/run/r-000.mcap: message: No space left on device", 42);
+        let m = stopped_message("/run/r-000.mcap: message: No space left on device", 42);
         assert!(m.starts_with("recording stopped: /run/r-000.mcap"), "{m}");
         assert!(m.contains("42 messages were written before"), "{m}");
         assert!(m.contains("the graph goes on"), "{m}");
