@@ -196,7 +196,7 @@ mod tests {
         let text = format!(
             "[graph]\nname = \"t\"\nprefix = \"tactile_process_test\"\n\n[[process]]\nname = \"tactile\"\nkind = \"tactile\"\nbackend = \"serial\"\noutputs = [\"tactile/sample\"]\nperiod = \"10 ms\"\n[process.params]\ndevice = \"{device}\"\nsilent_ms = 100\n"
         );
-        let g = runtime::Graph::parse(std::path::Path::new("t.toml"), &text, None, 2).unwrap();
+        let g = runtime::Graph::parse(Path::new("t.toml"), &text, None, 2).unwrap();
         let entry = &g.processes[0];
         let params: TactileParams = g.checked_params(entry).unwrap();
         Tactile::new(&params, entry).unwrap()
@@ -219,7 +219,7 @@ mod tests {
         let mut t = serial_process(&slave.name().unwrap());
         let (mut inbox, mut out) = (Mailbox::default(), Sent::default());
         let start = Instant::now();
-        while !t.state().eq(&ProcessState::Running) {
+        while t.state() != ProcessState::Running {
             assert!(
                 start.elapsed() < Duration::from_secs(5),
                 "the board never opened"
