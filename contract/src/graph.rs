@@ -327,9 +327,31 @@ pub const PREFIX_ENV: &str = "DEFTGRIP_PREFIX";
 struct Ctx<'a> {
     path: &'a Path,
     source: &'a str,
+    /// Byte offset of the start of every line after the first, built once: the line of an
+    /// offset is a binary search, so locating every entry stays linear in the file.
+    line_starts: Vec<usize>,
 }
 
-impl Ctx<'_> {
+impl<'a> Ctx<'a> {
+    fn new(path: &'a Path, source: &'a str) -> Self {
+        let line_starts = source
+            .bytes()
+            .enumerate()
+            .filter(|&(_, b)| b == b'\n')
+            .map(|(i, _)| i + 1)
+            .collect();
+        Ctx {
+            path,
+            source,
+            line_starts,
+        }
+    }
+
+    /// 1-based line of byte `offset`.
+    fn line(&self, offset: usize) -> usize {
+        self.line_starts.partition_point(|&start| start <= offset) + 1
+    }
+
     fn err(
         &self,
         span: Option<Range<usize>>,
@@ -543,7 +565,7 @@ impl Graph {
         cpus: usize,
         limits: &Limits,
     ) -> Result<Graph, ConfigError> {
-        let cx = Ctx { path, source };
+        let cx = Ctx::new(path, source);
         if source.len() > limits.file_bytes {
             return Err(cx.err(None, "", too_large(source.len() as u64, limits.file_bytes)));
         }
@@ -897,7 +919,7 @@ impl Graph {
             deadline,
             outputs,
             inputs,
-            line: line_col(cx.source, sp.span().start).0,
+            line: cx.line(sp.span().start),
             params,
             params_span,
         })
@@ -996,7 +1018,11 @@ pub fn parse_toml<T: DeserializeOwned>(path: &Path, source: &str) -> Result<T, C
         let key = clean_key(&e.path().to_string());
         let inner = e.into_inner();
         let (line, column) = inner.span().map_or((0, 0), |s| line_col(source, s.start));
-        let message = inner.message().to_string();
+        // One line, and never empty (the TOML parser gives no message for a missing value).
+        let message = match inner.message().trim() {
+            "" => "no valid TOML value here; a value is a \"string\", a number, true or false, an [array] or an { inline = \"table\" }".to_string(),
+            m => m.replace('\n', "; "),
+        };
         ConfigError {
             path: path.to_path_buf(),
             line,
@@ -1140,6 +1166,15 @@ on_miss = "warn"
     }
 
     #[test]
+    fn a_toml_error_is_one_line_and_never_empty() {
+        let e = parse("[graph]\nname = ").unwrap_err();
+        assert_eq!((e.line, e.column), (2, 8), "{e}");
+        assert!(e.message.starts_with("no valid TOML value here"), "{e}");
+        let e = parse("[graph\n").unwrap_err();
+        assert_eq!(e.message, "invalid table header; expected `.`, `]`");
+    }
+
+    #[test]
     fn line_col_counts_from_one() {
         assert_eq!(line_col("ab\ncd", 0), (1, 1));
         assert_eq!(line_col("ab\ncd", 4), (2, 2));
@@ -1173,6 +1208,9 @@ on_miss = "warn"
         let took = start.elapsed();
         assert_eq!(g.processes.len(), 40_000);
         assert_eq!(g.processes[39_999].name, "p39999");
+        // Each entry's line, found without rescanning the file for every entry.
+        assert_eq!(g.processes[39_999].line, 3 * 39_999 + 4);
+        eprintln!("40 000 processes parsed and checked in {took:?}");
         if !cfg!(debug_assertions) {
             assert!(
                 took < Duration::from_secs(1),
