@@ -198,6 +198,9 @@ fn mutated_recordings_never_panic_nor_allocate_from_a_declared_length() {
             "{out:?}"
         );
     }
+    // From here on the largest allocation is the reader's (the writer's 256 KiB buffer made
+    // the seeds).
+    ALLOC.reset();
     let out = RefCell::new(Outcomes::default());
     let start = Instant::now();
     let inputs = (
