@@ -24,7 +24,7 @@ use crate::backend::Hand;
 use crate::backend::dynamixel::T42Hand;
 use crate::backend::sim::SimHand;
 use crate::dynamixel::LatencyTimer;
-use crate::safety::{SafetyLayer, ServoAction, ServoState};
+use crate::safety::{Fault, SafetyLayer, ServoAction, ServoState};
 
 /// The actuator backends this build has.
 pub const BACKENDS: &[&str] = &["sim", "dynamixel"];
@@ -215,7 +215,24 @@ impl Process for Actuator {
             tracing::info!(?found, safety = %self.layer.state(), "attached without changing torque");
             found
         };
+        let (faults_before, faulted_before) = (self.layer.fault_counts(), self.layer.faulted());
         let action = self.layer.step(command, &servo, now_ns);
+        // Fault onsets and their end are rare edges: logged once each.
+        let faults = self.layer.fault_counts();
+        for fault in Fault::ALL {
+            if faults[fault as usize] > faults_before[fault as usize] {
+                tracing::error!(
+                    ?fault,
+                    hw_error = servo.hw_error,
+                    count = faults[fault as usize],
+                    "hand fault: {}",
+                    fault.reaction()
+                );
+            }
+        }
+        if faulted_before && !self.layer.faulted() {
+            tracing::info!(safety = %action.safety, "hand fault over: the servos answer without error");
+        }
         let applied_ns = self.write(&action, now_ns, out)?;
         out.send(
             service::ACTUATOR_STATE,
@@ -235,6 +252,17 @@ impl Process for Actuator {
 
     fn state(&self) -> ProcessState {
         self.state
+    }
+
+    fn stop(&mut self) {
+        let faults = self.layer.fault_counts();
+        tracing::info!(
+            safety = %self.layer.state(),
+            rejected = self.layer.rejected_total(),
+            refused_orders = self.layer.refused_orders(),
+            "stopped; hand faults: {:?}",
+            Fault::ALL.map(|f| (f, faults[f as usize]))
+        );
     }
 }
 

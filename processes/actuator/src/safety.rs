@@ -221,6 +221,30 @@ pub enum Fault {
 pub const N_FAULTS: usize = 7;
 
 impl Fault {
+    /// Every fault, in index order.
+    pub const ALL: [Fault; N_FAULTS] = [
+        Fault::ServoSilent,
+        Fault::InputVoltage,
+        Fault::Overload,
+        Fault::Overheating,
+        Fault::MotorEncoder,
+        Fault::ElectricalShock,
+        Fault::UnknownHardware,
+    ];
+
+    /// What the layer does about it.
+    pub fn reaction(self) -> &'static str {
+        match self {
+            Fault::ServoSilent | Fault::InputVoltage | Fault::Overload => {
+                "HOLD at the last grip, torque kept on"
+            }
+            Fault::Overheating
+            | Fault::MotorEncoder
+            | Fault::ElectricalShock
+            | Fault::UnknownHardware => "torque off: holding is unsafe",
+        }
+    }
+
     /// The servo-reported faults, with their Hardware Error Status bits.
     const HARDWARE: [(Fault, u8); 6] = [
         (Fault::InputVoltage, ct::HW_INPUT_VOLTAGE),
@@ -485,23 +509,19 @@ impl SafetyLayer {
         if self.silent { FAULT_SERVO_SILENT } else { 0 }
     }
 
-    /// Counts the onsets of the servo's hardware errors in `bits` (its Hardware Error Status)
-    /// and logs each with its reaction.
+    /// Onsets of every [`Fault`] so far, indexed by the fault (a copy: the caller compares
+    /// two of them to log what a step raised, since the layer itself does no I/O).
+    pub fn fault_counts(&self) -> [u64; N_FAULTS] {
+        self.faults
+    }
+
+    /// Counts the onsets of the servo's hardware errors in `bits` (its Hardware Error Status).
     fn note_hardware(&mut self, bits: u8) {
         let new = bits & !self.hw_bits;
         for (fault, mask) in Fault::HARDWARE {
             if new & mask != 0 {
                 self.faults[fault as usize] += 1;
-                let reaction = if mask & HW_UNSAFE != 0 {
-                    "torque off: holding is unsafe"
-                } else {
-                    "HOLD at the last grip"
-                };
-                tracing::warn!(?fault, hw_error = bits, "servo hardware error: {reaction}");
             }
-        }
-        if bits == 0 && self.hw_bits != 0 {
-            tracing::info!(was = self.hw_bits, "servo hardware error cleared");
         }
         self.hw_bits = bits;
     }
@@ -537,12 +557,6 @@ impl SafetyLayer {
         let silent = since_servo > c.position_unknown_ms * 1_000_000;
         if silent && !self.silent {
             self.faults[Fault::ServoSilent as usize] += 1;
-            tracing::warn!(
-                since_servo_ms = since_servo / 1_000_000,
-                "servo bus silent: HOLD at the last grip, torque kept on"
-            );
-        } else if !silent && self.silent {
-            tracing::info!("servo bus answers again");
         }
         self.silent = silent;
         // A silent bus or a servo hardware error keeps the grip as it is: commands are
