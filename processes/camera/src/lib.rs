@@ -107,11 +107,13 @@ pub struct CameraParams {
     /// `device` and `file`: this many identical frames in a row (a hash of every pixel, with
     /// fresh capture stamps) mean the camera is frozen: a frozen driver, or a buffer that no
     /// longer updates. A real camera's sensor noise changes pixels in every frame, even of a
-    /// static scene, so exact repeats are a fault, not a still picture. From the `n`-th
-    /// identical frame on the camera withholds its frames (downstream sees them stop, not a
-    /// still scene with fresh stamps), reports `Faulted` in its heartbeat and logs why, until
-    /// the picture changes. 0 turns the check off (a file of still images played on purpose);
-    /// 1 is refused. Default 30, one second at 30 fps.
+    /// static scene, so exact repeats are a fault, not a still picture (a capped lens or a
+    /// picture saturated to one value has no noise left either, and is reported the same
+    /// way: the camera sees nothing). From the `n`-th identical frame on the camera withholds
+    /// its frames (downstream sees them stop, not a still scene with fresh stamps), reports
+    /// `Faulted` in its heartbeat and logs why, until the picture changes. 0 turns the check
+    /// off (a file of still images played on purpose); 1 is refused. Default 30, one second at
+    /// 30 fps.
     pub frozen_frames: u32,
 }
 
