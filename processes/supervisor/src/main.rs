@@ -178,16 +178,6 @@ fn run(args: &Args) -> Result<ExitCode> {
     // Who is there already?
     let me = std::process::id();
     let nodes = runtime::node::list_nodes(&plan.prefix)?;
-    if let Some(other) = nodes
-        .iter()
-        .find(|n| n.alive && n.name == plan.supervisor_name && n.pid != Some(me))
-    {
-        eprintln!(
-            "deftgrip-supervisor: another supervisor (pid {:?}) watches graph \"{}\"; not starting a second one",
-            other.pid, plan.prefix
-        );
-        return Ok(ExitCode::from(EXIT_RUNNING));
-    }
     // A graph's processes see every message under its prefix: a second, different graph on
     // the same prefix would read and write the first one's topics.
     if let Some((n, other)) = nodes
@@ -205,6 +195,16 @@ fn run(args: &Args) -> Result<ExitCode> {
             n.name,
             n.pid,
             graph_path.display()
+        );
+        return Ok(ExitCode::from(EXIT_RUNNING));
+    }
+    if let Some(other) = nodes
+        .iter()
+        .find(|n| n.alive && n.name == plan.supervisor_name && n.pid != Some(me))
+    {
+        eprintln!(
+            "deftgrip-supervisor: another supervisor (pid {:?}) watches graph \"{}\"; not starting a second one",
+            other.pid, plan.prefix
         );
         return Ok(ExitCode::from(EXIT_RUNNING));
     }

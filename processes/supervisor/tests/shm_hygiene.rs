@@ -142,6 +142,16 @@ fn a_second_graph_on_a_prefix_in_use_is_refused_with_the_name_of_the_first() {
         cell.events_of("b", "started", None).is_empty(),
         "the second graph started something"
     );
+    // With a supervisor of the same name, the message still names the other graph.
+    let third = cell.graph(
+        "third.toml",
+        &smoke(100_000, "", "50 ms", "").replace("name = \"smoke\"", "name = \"smoke_c\""),
+    );
+    let mut c = cell.supervisor(&third, "c", &["--quiet-summary"]);
+    let status = wait_for(&mut c, Duration::from_secs(20)).expect("the third supervisor ended");
+    let stderr = cell.stderr("c");
+    assert_eq!(status.code(), Some(4), "{stderr}");
+    assert!(stderr.contains("is in use by another graph"), "{stderr}");
     // The first graph runs on, untouched.
     assert!(common::alive(producer));
     signal(a.id(), libc::SIGTERM);
