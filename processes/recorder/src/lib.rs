@@ -39,6 +39,7 @@ pub mod violations;
 use std::path::PathBuf;
 
 use recording::encode::ImageCodec;
+use runtime::contract::names;
 use serde::Deserialize;
 
 /// Environment variable with the run folder, set by the supervisor for every child.
@@ -240,11 +241,15 @@ impl RecorderParams {
             );
         }
         if let Some(name) = &self.name
-            && (name.is_empty() || name.contains('/'))
+            && !names::valid_name(name)
         {
             return err(
                 "name",
-                format!("\"{name}\" is not a file name; use letters, digits, '-' or '_'"),
+                format!(
+                    "{} is not accepted as the start of a file name in the folder: use {}",
+                    names::shown(name),
+                    names::NAME_RULE
+                ),
             );
         }
         Ok(())
@@ -389,6 +394,20 @@ mod tests {
             ),
         ] {
             assert_eq!(p.validate().unwrap_err().key, key);
+        }
+    }
+
+    #[test]
+    fn a_file_name_that_leaves_the_folder_or_hides_is_refused() {
+        let named = |n: &str| RecorderParams {
+            name: Some(n.into()),
+            ..RecorderParams::default()
+        };
+        assert_eq!(named("cell-a_2").validate(), Ok(()));
+        for bad in ["", "..", "../x", ".hidden", "a b", "a\nb"] {
+            let e = named(bad).validate().unwrap_err();
+            assert_eq!(e.key, "name", "{bad:?}");
+            assert!(e.message.contains("use 1–32 characters of a–z"), "{e}");
         }
     }
 
