@@ -193,3 +193,27 @@ fn an_input_the_process_does_not_read_is_refused_by_its_declared_ports() {
         "{printed}"
     );
 }
+
+#[test]
+fn a_process_name_that_would_write_outside_the_run_folder_is_refused() {
+    assert_error(
+        "process_name_escapes.toml",
+        "7:8: process[0].name: process name \"../../x\" is not accepted: use 1–32 characters of a–z, 0–9, '_' and '-', starting with a letter or a digit (it names the process's log file and its iceoryx2 node)",
+    );
+}
+
+#[test]
+fn a_max_age_of_zero_is_refused() {
+    assert_error(
+        "zero_max_age.toml",
+        "20:11: process[1].input[0].max_age: \"0 ns\" is zero, so every message would be rejected as stale; give a duration above zero, e.g. \"50 ms\"",
+    );
+}
+
+#[test]
+fn a_stall_timeout_shorter_than_two_heartbeats_is_refused() {
+    assert_error(
+        "stall_below_heartbeat.toml",
+        "11:1: supervisor.params.stall_ms: 300 ms is shorter than twice the longest a healthy \"producer\" goes between two heartbeats (its period 250ms), so it would be reported stalled; use at least 500 ms",
+    );
+}
