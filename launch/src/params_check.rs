@@ -241,7 +241,7 @@ fn trigger_deadlines(graph: &Graph) -> Result<()> {
         let (Release::Trigger(t), Some(deadline)) = (&p.release, p.deadline) else {
             continue;
         };
-        for name in graph.publishers_of(&t) {
+        for name in graph.publishers_of(t) {
             let (_, publisher) = graph.process_named(name)?;
             let Release::Periodic(period) = publisher.release else {
                 continue;
