@@ -428,9 +428,9 @@ impl<'a> Ctx<'a> {
 }
 
 /// The message of a file above the size bound.
-fn too_large(bytes: u64, bound: usize) -> String {
+fn too_large(size: &str, bound: usize) -> String {
     format!(
-        "the file has {bytes} bytes or more, above the {bound} bytes a graph file may have (docs/graph-file.md, \"Limits\"; a real cell's graph has about 15 kB)"
+        "the file has {size} bytes, above the {bound} bytes a graph file may have (docs/graph-file.md, \"Limits\"; a real cell's graph has about 15 kB)"
     )
 }
 
@@ -446,12 +446,19 @@ pub fn read_bounded(path: &Path, bound: usize) -> Result<String, ConfigError> {
     };
     let file =
         std::fs::File::open(path).map_err(|e| err(format!("cannot read the graph file: {e}")))?;
+    // A regular file says its size; a pipe or a device is read up to one byte past the bound.
+    if let Ok(meta) = file.metadata()
+        && meta.is_file()
+        && meta.len() > bound as u64
+    {
+        return Err(err(too_large(&meta.len().to_string(), bound)));
+    }
     let mut bytes = Vec::new();
     file.take(bound as u64 + 1)
         .read_to_end(&mut bytes)
         .map_err(|e| err(format!("cannot read the graph file: {e}")))?;
     if bytes.len() > bound {
-        return Err(err(too_large(bytes.len() as u64, bound)));
+        return Err(err(too_large(&format!("more than {bound}"), bound)));
     }
     String::from_utf8(bytes).map_err(|e| {
         let valid = e.utf8_error().valid_up_to();
@@ -567,7 +574,11 @@ impl Graph {
     ) -> Result<Graph, ConfigError> {
         let cx = Ctx::new(path, source);
         if source.len() > limits.file_bytes {
-            return Err(cx.err(None, "", too_large(source.len() as u64, limits.file_bytes)));
+            return Err(cx.err(
+                None,
+                "",
+                too_large(&source.len().to_string(), limits.file_bytes),
+            ));
         }
         let raw: RawFile = parse_toml(path, source)?;
         Self::check_counts(&cx, &raw, limits)?;
@@ -1258,7 +1269,8 @@ on_miss = "warn"
     fn a_device_that_never_ends_is_read_only_up_to_the_bound() {
         let e = read_bounded(Path::new("/dev/zero"), 4096).unwrap_err();
         assert!(
-            e.message.contains("4097 bytes or more, above the 4096"),
+            e.message
+                .contains("has more than 4096 bytes, above the 4096"),
             "{e}"
         );
         let e = read_bounded(Path::new("/nonexistent/g.toml"), 4096).unwrap_err();

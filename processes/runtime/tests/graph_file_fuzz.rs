@@ -311,20 +311,42 @@ fn many(n: usize) -> String {
 #[test]
 fn a_file_of_450_000_processes_is_refused_at_once() {
     // 450 000 processes kept `deftgrip check` busy for more than a minute.
+    let text = many(450_000);
     let mut file = tempfile::NamedTempFile::new().unwrap();
-    file.write_all(many(450_000).as_bytes()).unwrap();
+    file.write_all(text.as_bytes()).unwrap();
     let start = Instant::now();
     let e = Graph::load(file.path()).unwrap_err();
     let took = start.elapsed();
     eprintln!(
         "450 000 processes ({} bytes) refused in {took:?}",
-        many(450_000).len()
+        text.len()
     );
+    assert_eq!(
+        e.message,
+        format!(
+            "the file has {} bytes, above the 1048576 bytes a graph file may have (docs/graph-file.md, \"Limits\"; a real cell's graph has about 15 kB)",
+            text.len()
+        )
+    );
+    // Through a pipe, whose size is unknown, no more than the bound plus one byte is read.
+    let mut child = std::process::Command::new("cat")
+        .arg(file.path())
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let pipe = format!("/proc/self/fd/{}", {
+        use std::os::fd::AsRawFd;
+        child.stdout.as_ref().unwrap().as_raw_fd()
+    });
+    let e = Graph::load(Path::new(&pipe)).unwrap_err();
     assert!(
         e.message
-            .contains("above the 1048576 bytes a graph file may have"),
+            .starts_with("the file has more than 1048576 bytes"),
         "{e}"
     );
+    drop(child.stdout.take());
+    let _ = child.kill();
+    child.wait().unwrap();
     assert!(took < Duration::from_secs(1), "{took:?}");
 }
 
