@@ -18,7 +18,10 @@
 //! - the deadline a triggered process waits for its trigger against the period of the process
 //!   that publishes it (a late trigger degrades the slip regulator and the vision pipeline);
 //!
-//! and that the supervisor's `job` names processes of the graph.
+//! that the supervisor's `job` names processes of the graph, and that the slip regulator
+//! expects as many tactels as its samples carry (the tactile process's `n_tactels`; with the
+//! `sim` backend, the world's `tactels`, which the tactile process's must match), since it
+//! rejects every sample of another count.
 
 use std::time::Duration;
 
@@ -75,6 +78,7 @@ pub fn graph(graph: &Graph) -> Result<()> {
     supervisor_settings(graph, &plan.settings)?;
     command_watchdog(graph)?;
     trigger_deadlines(graph)?;
+    tactel_counts(graph)?;
     Ok(())
 }
 
@@ -266,6 +270,71 @@ fn trigger_deadlines(graph: &Graph) -> Result<()> {
     Ok(())
 }
 
+/// The tactels per sample a slip process expects, against what reaches it.
+fn tactel_counts(graph: &Graph) -> Result<()> {
+    let publisher_of = |topic, reader: &ProcessSpec| {
+        graph
+            .processes
+            .iter()
+            .find(|p| p.outputs.contains(&topic) && reader.inputs.iter().any(|i| i.topic == topic))
+    };
+    for s in graph.processes.iter().filter(|p| p.kind == "slip") {
+        let Some(t) = publisher_of(service::TACTILE_SAMPLE, s).filter(|t| t.kind == "tactile")
+        else {
+            continue;
+        };
+        let tactile: tactile::TactileParams = graph.params(t)?;
+        let mut carried = (
+            tactile.n_tactels,
+            format!(
+                "\"{}\" publishes samples of {} (its n_tactels)",
+                t.name, tactile.n_tactels
+            ),
+        );
+        if t.backend == "sim"
+            && let Some(w) = publisher_of(service::WORLD_TACTILE, t).filter(|w| w.kind == "world")
+        {
+            let world: world::params::WorldParams = graph.params(w)?;
+            let tactels = world
+                .tactels
+                .unwrap_or(world::WorldConfig::default().tactels);
+            if tactile.n_tactels != tactels {
+                return Err(graph
+                    .params_error(
+                        t,
+                        "n_tactels",
+                        format!(
+                            "{} tactels, but the world \"{}\" it reads simulates {tactels} (its tactels); make them equal",
+                            tactile.n_tactels, w.name
+                        ),
+                    )
+                    .into());
+            }
+            carried = (
+                tactels,
+                format!(
+                    "\"{}\" passes on the {tactels} of the world \"{}\" (its tactels)",
+                    t.name, w.name
+                ),
+            );
+        }
+        let slip: slip::SlipParams = graph.params(s)?;
+        if slip.n_tactels != carried.0 {
+            return Err(graph
+                .params_error(
+                    s,
+                    "n_tactels",
+                    format!(
+                        "{} tactels, but {}: every sample would be rejected; make them equal",
+                        slip.n_tactels, carried.1
+                    ),
+                )
+                .into());
+        }
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use std::cell::Cell;
@@ -408,6 +477,26 @@ mod tests {
         assert_eq!((e.key.as_str(), e.line), ("slip.deadline", 152), "{e}");
         assert!(
             e.message.starts_with("15ms is shorter than twice the period 10ms of \"tactile\", which publishes its trigger tactile/sample"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn a_slip_regulator_expecting_another_tactel_count_is_refused() {
+        // The slip entry's n_tactels is the second "n_tactels = 2" of the file.
+        let at = SIM_CELL.match_indices("n_tactels = 2").nth(1).unwrap().0;
+        let src = format!("{}n_tactels = 3{}", &SIM_CELL[..at], &SIM_CELL[at + 13..]);
+        let e = refused(&src);
+        assert_eq!(e.key, "slip.params.n_tactels");
+        assert_eq!(
+            e.message,
+            "3 tactels, but \"tactile\" passes on the 2 of the world \"world\" (its tactels): every sample would be rejected; make them equal"
+        );
+        let e = refused(&with(SIM_CELL, "n_tactels = 2", "n_tactels = 3"));
+        assert_eq!(e.key, "tactile.params.n_tactels");
+        assert!(
+            e.message
+                .contains("the world \"world\" it reads simulates 2"),
             "{e}"
         );
     }
