@@ -151,7 +151,7 @@ impl Gate {
             }
             iceoryx2::prelude::CallbackProgression::Continue
         });
-        name.is_some_and(|n| self.producers.iter().any(|p| *p == n))
+        name.is_some_and(|n| self.producers.contains(&n))
     }
 
     /// Whether process `pid` belongs to this process's graph under the policy.

@@ -317,66 +317,6 @@ fn sigkill_during_startup_50_times_then_a_clean_start() {
 }
 
 #[test]
-fn the_graph_outlives_a_killed_supervisor_and_attach_adopts_it() {
-    let cell = Cell::new("attach", LIMIT);
-    let g = cell.graph(
-        "smoke.toml",
-        &smoke(400, "max_age = \"20 ms\"", "50 ms", ""),
-    );
-    let mut sup = cell.supervisor(&g, "first", &[]);
-    let producer = cell.pid_of("first", "producer");
-    let consumer = cell.pid_of("first", "consumer");
-    std::thread::sleep(Duration::from_millis(800));
-    let _ = sup.kill();
-    let _ = sup.wait();
-    std::thread::sleep(Duration::from_millis(300));
-    assert!(
-        alive(producer) && alive(consumer),
-        "children died with the supervisor"
-    );
-    // A second supervisor without --attach refuses to start a second copy.
-    let mut dup = cell.supervisor(&g, "dup", &[]);
-    assert_eq!(
-        wait_for(&mut dup, Duration::from_secs(10)).unwrap().code(),
-        Some(4)
-    );
-    assert!(
-        cell.stderr("dup").contains("already running"),
-        "{}",
-        cell.stderr("dup")
-    );
-    let mut again = cell.supervisor(&g, "second", &["--attach"]);
-    let adopted = cell.events_of("second", "attached", None);
-    let adopted = if adopted.len() < 2 {
-        cell.wait_event("second", "stopping", None, Duration::from_secs(15));
-        cell.events_of("second", "attached", None)
-    } else {
-        adopted
-    };
-    let pids: Vec<String> = adopted.iter().map(|e| e["detail"].to_string()).collect();
-    assert_eq!(adopted.len(), 2, "{pids:?}");
-    assert!(
-        pids.iter().any(|d| d.contains(&format!("pid {producer}"))),
-        "{pids:?}"
-    );
-    assert!(
-        pids.iter().any(|d| d.contains(&format!("pid {consumer}"))),
-        "{pids:?}"
-    );
-    let status = wait_for(&mut again, Duration::from_secs(30)).expect("supervisor ended");
-    assert!(status.success(), "{}", cell.stderr("second"));
-    assert!(
-        cell.events_of("second", "started", None).is_empty(),
-        "nothing was started again"
-    );
-    // The consumer kept receiving through it all: every sample arrived.
-    let log = std::fs::read_to_string(cell.path("first").join("consumer.log")).unwrap();
-    let line = log.lines().find(|l| l.starts_with("SUMMARY ")).expect(&log);
-    let v: serde_json::Value = serde_json::from_str(&line[8..]).unwrap();
-    assert!(v["received"].as_u64().unwrap() >= 390, "{v}");
-}
-
-#[test]
 fn a_rogue_second_publisher_is_refused_and_a_squatter_stops_the_supervisor() {
     let cell = Cell::new("rogue", LIMIT);
     let rogue = env!("CARGO_BIN_EXE_deftgrip-fixture-rogue");

@@ -21,7 +21,7 @@ use runtime::{Input, Node, Output, monotonic_ns};
 use serde_json::Value;
 use shm_types::{
     ActuatorState, ArmState, CommandCause, GripCommand, GripMode, Heartbeat, Phase, PhaseEvent,
-    ProcessState, SafetyState, SlipState, Stamp, TactileSample, WorldTruth, service,
+    ProcessState, SlipState, Stamp, TactileSample, WorldTruth, service,
 };
 
 /// The cell's graph; the tests add world params and supervisor settings.
@@ -661,44 +661,168 @@ fn slip_spike() -> Row {
 /// The supervisor dies in transport: the graph keeps running; then the grasp process dies too
 /// and the actuator's own command watchdog goes to HOLD.
 fn kill_supervisor() -> Row {
-    let (mut p, t0) = Pick::in_transport("kill_sup", "", "");
+    let (mut p, _) = Pick::in_transport("kill_sup", "", "");
     let pids: Vec<(String, u32)> = ["world", "tactile", "slip", "grasp", "actuator", "arm"]
         .iter()
         .map(|n| (n.to_string(), p.pid(n)))
         .collect();
-    let actuator: Input<ActuatorState> =
-        Input::new(&p.probe, service::ACTUATOR_STATE, None).unwrap();
     let mut sup = p.sup.take().unwrap();
+    let t0 = monotonic_ns();
     let _ = sup.kill();
     let _ = sup.wait();
-    p.watch(Duration::from_millis(500));
+    // Every child is told to stop (PR_SET_PDEATHSIG, SIGTERM) and stops as it would at the end
+    // of a run: the actuator keeps the last grip (a real servo holds it with torque on), the
+    // arm stops. `supervisor_death.rs` checks the hand and what is left in shared memory.
+    let until = Instant::now() + Duration::from_secs(10);
+    while pids.iter().any(|(_, pid)| alive(*pid)) && Instant::now() < until {
+        p.poll();
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    let gone_ms = (monotonic_ns() - t0) as f64 / 1e6;
     for (n, pid) in &pids {
-        assert!(alive(*pid), "{n} died with the supervisor");
+        assert!(!alive(*pid), "{n} outlived its supervisor by 10 s");
     }
-    // Nobody is left to order a safe state: the actuator protects on its own.
-    let grasp = pids.iter().find(|(n, _)| n == "grasp").unwrap().1;
-    let t_grasp = monotonic_ns();
-    assert!(signal(grasp, libc::SIGKILL));
-    let mut hold_ns = None;
-    let until = Instant::now() + Duration::from_secs(5);
-    while hold_ns.is_none() && Instant::now() < until {
-        while let Ok(Some(a)) = actuator.receive(monotonic_ns()) {
-            if a.safety == SafetyState::Hold.code() && a.applied_ns > t_grasp {
-                hold_ns = Some(a.applied_ns);
-            }
-        }
-        p.watch(Duration::from_millis(5));
-    }
-    let hold_ns = hold_ns.expect("the actuator's watchdog went to HOLD");
-    p.watch(Duration::from_millis(1500));
+    assert!(
+        p.opens.iter().all(|&t| t < t0),
+        "the hand was opened after the supervisor's death: {:?}",
+        p.opens
+    );
+    // The world's last truth, up to its own stop: held, neither dropped nor crushed.
     p.assert_safe(true);
     let mut row = p.row(
-        "SIGKILL supervisor (then grasp)",
-        "graph keeps running; actuator watchdog HOLD",
+        "SIGKILL supervisor in transport",
+        "every child ends with it (SIGTERM by PR_SET_PDEATHSIG); the hand keeps its grip, never opens",
     );
-    row.safe_state_ms = Some(hold_ns.saturating_sub(t_grasp) as f64 / 1e6);
-    let _ = t0;
+    row.safe_state_ms = Some(gone_ms);
     row
+}
+
+/// SIGSTOP of the supervisor for 2 s in transport, then SIGCONT: the graph runs on meanwhile
+/// (nothing needs the supervisor to hold or to move), and the supervisor, seeing that it was the
+/// one that stood still, blames no process for it.
+fn sigstop_supervisor() -> Row {
+    let (mut p, t0) = Pick::in_transport("stop_sup", "", "");
+    let sup = p.sup.as_ref().unwrap().id();
+    assert!(signal(sup, libc::SIGSTOP));
+    p.watch(Duration::from_secs(2));
+    signal(sup, libc::SIGCONT);
+    p.watch(Duration::from_secs(3));
+    p.assert_safe(false);
+    let stalls: Vec<Value> = p
+        .events()
+        .into_iter()
+        .filter(|e| {
+            e["kind"] == "fault"
+                && e["detected_ns"].as_u64().is_some_and(|t| t >= t0)
+                && (e["what"] == "stalled" || e["what"] == "hung")
+        })
+        .collect();
+    assert!(
+        stalls.is_empty(),
+        "processes blamed for the supervisor's own stop: {stalls:#?}"
+    );
+    let row = p.row(
+        "SIGSTOP supervisor 2 s in transport",
+        "none: the graph runs on; the supervisor blames no process for its own stop",
+    );
+    p.stop();
+    Row {
+        dropped: p.dropped(),
+        crushed: p.crushed(),
+        ..row
+    }
+}
+
+/// Where Debian's libfaketime (package `libfaketime`, installed by `launch/deftgrip test`) is.
+const LIBFAKETIME: &str = "/usr/lib/x86_64-linux-gnu/faketime/libfaketime.so.1";
+
+/// Seconds of the day of an event's `detected_wall` ("YYYY-MM-DDTHH:MM:SS…").
+fn seconds_of_day(iso: &str) -> i64 {
+    let hms: Vec<i64> = iso[11..19].split(':').map(|x| x.parse().unwrap()).collect();
+    hms[0] * 3600 + hms[1] * 60 + hms[2]
+}
+
+/// How far the wall clock the supervisor reads is ahead of this test's, seconds: from the
+/// `foreign_node` security event a node named `name` that joins the graph's prefix leaves.
+fn wall_offset_s(p: &mut Pick, name: &str) -> i64 {
+    let t = monotonic_ns();
+    let stranger = Node::open(&p.cell.prefix, name, 93).unwrap();
+    let e = p.event_after("foreign_node", Some(name), t, Duration::from_secs(10));
+    drop(stranger);
+    let theirs = seconds_of_day(e["detected_wall"].as_str().unwrap());
+    let now = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap()
+        .as_secs() as i64;
+    let d = (theirs - now % 86_400).rem_euclid(86_400);
+    if d > 43_200 { d - 86_400 } else { d }
+}
+
+/// The wall clock jumps an hour ahead in transport, then an hour back (libfaketime's
+/// CLOCK_REALTIME offset, read from a file the test rewrites; CLOCK_MONOTONIC untouched), for
+/// the supervisor: the graph's only reader of the wall clock (`runtime::clock::wall_ns`, for
+/// event and file times). Stamps, ages, deadlines and stall detection run on CLOCK_MONOTONIC,
+/// so nothing is stale, stalled or held, and the events' wall times follow the jump.
+fn wall_clock_jump() -> Row {
+    assert!(
+        std::path::Path::new(LIBFAKETIME).exists(),
+        "{LIBFAKETIME} is missing: install Debian's libfaketime (`./launch/deftgrip test` does)"
+    );
+    let dir = tempfile::tempdir().unwrap();
+    let offset = dir.path().join("offset");
+    std::fs::write(&offset, "+0\n").unwrap();
+    let env = [
+        ("LD_PRELOAD", LIBFAKETIME),
+        ("FAKETIME_TIMESTAMP_FILE", offset.to_str().unwrap()),
+        ("FAKETIME_NO_CACHE", "1"),
+        ("FAKETIME_DONT_FAKE_MONOTONIC", "1"),
+        // The supervisor is the graph's only reader of CLOCK_REALTIME (event and file times);
+        // the graph's processes load the library but run untouched.
+        ("FAKETIME_ONLY_CMDS", "deftgrip-supervisor"),
+    ];
+    let (mut p, t0) = Pick::in_transport_env("wall_jump", "", "", &env);
+    let exited = p.sup.as_mut().unwrap().try_wait().unwrap();
+    assert!(
+        exited.is_none(),
+        "the supervisor under libfaketime exited: {exited:?}; {}",
+        p.cell.stderr("run")
+    );
+    let before = wall_offset_s(&mut p, "clock_before");
+    assert!(
+        before.abs() < 60,
+        "the graph's wall clock before the jump: {before} s off"
+    );
+    std::fs::write(&offset, "+1h\n").unwrap();
+    p.watch(Duration::from_millis(200));
+    let ahead = wall_offset_s(&mut p, "clock_ahead");
+    std::fs::write(&offset, "-1h\n").unwrap();
+    p.watch(Duration::from_millis(200));
+    let behind = wall_offset_s(&mut p, "clock_behind");
+    p.watch(Duration::from_millis(500));
+    assert!(
+        (ahead - 3600).abs() < 60 && (behind + 3600).abs() < 60,
+        "the jump did not reach the graph: {ahead} s, then {behind} s"
+    );
+    let faults: Vec<Value> = p
+        .events()
+        .into_iter()
+        .filter(|e| e["kind"] == "fault" && e["detected_ns"].as_u64().is_some_and(|t| t >= t0))
+        .collect();
+    assert!(
+        faults.is_empty(),
+        "faults after the wall-clock jumps: {faults:#?}"
+    );
+    p.assert_safe(false);
+    let row = p.row(
+        "wall clock +1 h, then −1 h, in transport",
+        "none: stamps, ages and stall detection run on CLOCK_MONOTONIC; event wall times follow",
+    );
+    p.stop();
+    Row {
+        dropped: p.dropped(),
+        crushed: p.crushed(),
+        ..row
+    }
 }
 
 /// SIGSTOP of `process` for `stop`, then SIGCONT.
@@ -1471,7 +1595,7 @@ fn a_100_ms_busy_spike_in_a_slip_step_is_a_deadline_miss_and_the_path_recovers()
 }
 
 #[test]
-fn sigkill_of_the_supervisor_leaves_the_graph_running_and_the_actuator_watchdog_holds() {
+fn sigkill_of_the_supervisor_ends_every_child_and_the_hand_keeps_its_grip() {
     let _turn = one_cell_at_a_time();
     eprintln!("{:?}", kill_supervisor());
 }
@@ -1492,6 +1616,18 @@ fn sigstop_of_tactile_grasp_arm_and_world_for_500_ms_stalls_holds_and_resumes() 
     for process in ["tactile", "grasp", "arm", "world"] {
         eprintln!("{:?}", sigstop(process, Duration::from_millis(500)));
     }
+}
+
+#[test]
+fn sigstop_of_the_supervisor_in_transport_blames_no_process() {
+    let _turn = one_cell_at_a_time();
+    eprintln!("{:?}", sigstop_supervisor());
+}
+
+#[test]
+fn a_wall_clock_jump_of_an_hour_either_way_in_transport_changes_nothing() {
+    let _turn = one_cell_at_a_time();
+    eprintln!("{:?}", wall_clock_jump());
 }
 
 #[test]
@@ -1549,6 +1685,8 @@ fn fault_table() {
     for process in ["tactile", "grasp", "arm", "world"] {
         rows.push(sigstop(process, Duration::from_millis(500)));
     }
+    rows.push(sigstop_supervisor());
+    rows.push(wall_clock_jump());
     rows.push(slip_spike());
     rows.push(bad_data());
     rows.push(rogue());
