@@ -3,22 +3,26 @@
 //!
 //! The reader is linear and does not need the summary section, so a file cut off by SIGKILL
 //! (no summary, no footer, maybe half a chunk at the end) is read up to its last complete
-//! record; where it stopped is reported, not raised.
+//! record; where it stopped is reported, not raised. A record outside a chunk whose declared
+//! length runs past the end of a file that is not closed (no footer record and closing magic
+//! at its end) is where the file was cut, whatever the length: the chunk the writer was
+//! filling still has the `mcap` writer's placeholder length, u64::MAX, in a killed
+//! recorder's file. Nothing is allocated from such a length.
 //!
-//! A recording is untrusted input (a file from another machine, a crafted one): every length
-//! it declares is checked before anything is allocated from it. A record is at most
-//! [`limits::MAX_RECORD_BYTES`] (the largest chunk the recorder writes) and, outside a chunk,
-//! at most what the file still holds; a string or a data field at most what its record still
-//! holds; a zstd chunk decompresses to at most its declared size, which is itself at most
-//! `MAX_RECORD_BYTES` and at most [`limits::ZSTD_MAX_EXPANSION`] times its compressed size,
-//! and which a zstd frame's own content size must confirm. The records themselves are parsed
-//! here, by the MCAP specification's layout, and not by the `mcap` crate's record parser: that
-//! parser reserves a string's declared length before reading it (4 GiB from a 20-byte record)
-//! and slices an attachment's CRC without checking that it is there (a panic), and its readers
-//! grow their buffer to a record's declared length before reading it (2⁴⁰ bytes: an abort).
-//! The `mcap` crate still decompresses zstd chunks, with a record length limit of the chunk's
-//! checked size. Anything that breaks a limit is [`ReadError::Malformed`] with the file, the
-//! byte offset of the record and the limit.
+//! A recording is untrusted input (a file from another machine, a crafted one): every length it
+//! declares is checked before anything is allocated from it. A record that lies within the file, or
+//! runs past the end of a closed one, is at most [`limits::MAX_RECORD_BYTES`] (the largest chunk
+//! the recorder writes) and at most what the file still holds; a record inside a chunk at most what
+//! its chunk still holds; a string or a data field at most what its record still holds; a zstd
+//! chunk decompresses to at most its declared size, which is itself at most `MAX_RECORD_BYTES` and
+//! at most [`limits::ZSTD_MAX_EXPANSION`] times its compressed size, and which a zstd frame's own
+//! content size must confirm. The records themselves are parsed here, by the MCAP specification's
+//! layout, and not by the `mcap` crate's record parser: that parser reserves a string's declared
+//! length before reading it (4 GiB from a 20-byte record) and slices an attachment's CRC without
+//! checking that it is there (a panic), and its readers grow their buffer to a record's declared
+//! length before reading it (2⁴⁰ bytes: an abort). The `mcap` crate still decompresses zstd chunks,
+//! with a record length limit of the chunk's checked size. Anything that breaks a limit is
+//! [`ReadError::Malformed`] with the file, the byte offset of the record and the limit.
 
 use std::borrow::Cow;
 use std::collections::BTreeMap;
@@ -117,9 +121,10 @@ pub struct FileInfo {
 }
 
 /// Reads `path` message by message, calling `each` for every message in file order; returns
-/// what else the file held. A cut-off end stops the reading and is reported in
-/// [`FileInfo::stopped`]; a record that breaks a limit is [`ReadError::Malformed`]; an error
-/// of `each` stops the reading and is returned.
+/// what else the file held. A cut-off end (a record running past the end of a file without
+/// its footer, whatever length it declares) stops the reading and is reported in
+/// [`FileInfo::stopped`]; a record that breaks a limit within the file is
+/// [`ReadError::Malformed`]; an error of `each` stops the reading and is returned.
 pub fn read_file<E>(
     path: &Path,
     each: impl FnMut(&RecordedMessage<'_>) -> Result<(), E>,
@@ -154,6 +159,7 @@ pub fn read_bytes<E>(
         each: &mut each,
         failed: None,
     };
+    let closed = closed(bytes);
     let mut pos = mcap::MAGIC.len();
     loop {
         let rest = bytes.len() - pos;
@@ -175,6 +181,16 @@ pub fn read_bytes<E>(
                 .try_into()
                 .unwrap_or([0; 8]),
         );
+        let held = rest - OPCODE_LEN;
+        // Past the end of a file its writer did not close: the file was cut in this record,
+        // whatever it declares (a killed recorder's last chunk declares u64::MAX).
+        if len > held as u64 && !closed {
+            reader.info.stopped = Some(format!(
+                "cut off in the {} at byte {pos}: it declares {len} bytes, the file holds {held} more",
+                record_name(opcode),
+            ));
+            break;
+        }
         if len > MAX_RECORD_BYTES {
             return Err(reader.malformed(
                 pos,
@@ -187,15 +203,16 @@ pub fn read_bytes<E>(
                 ),
             ));
         }
-        let len = len as usize;
-        if len > rest - OPCODE_LEN {
-            reader.info.stopped = Some(format!(
-                "cut off in the {} at byte {pos}: it declares {len} bytes, the file holds {} more",
-                record_name(opcode),
-                rest - OPCODE_LEN
+        if len > held as u64 {
+            return Err(reader.malformed(
+                pos,
+                record_name(opcode).into(),
+                format!(
+                    "it declares {len} bytes, the file holds {held} more; the file ends in its footer and magic, so it was not cut off"
+                ),
             ));
-            break;
         }
+        let len = len as usize;
         let body = &bytes[pos + OPCODE_LEN..pos + OPCODE_LEN + len];
         match opcode {
             op::CHUNK => reader.chunk(pos, &bytes[pos..pos + OPCODE_LEN + len], body)?,
@@ -223,6 +240,28 @@ pub fn read_bytes<E>(
 
 /// An MCAP record's opcode and length: 1 + 8 bytes.
 const OPCODE_LEN: usize = 1 + 8;
+
+/// A footer record's body: summary start, summary offset start, summary CRC.
+const FOOTER_LEN: usize = 8 + 8 + 4;
+
+/// Whether `bytes` end as a writer closes a file: a footer record (MCAP specification,
+/// "Footer") whose summary offsets are zero or before it, then the magic. A killed writer
+/// leaves neither, so a record of a closed file that runs past its end lies about its length
+/// rather than marking a cut.
+fn closed(bytes: &[u8]) -> bool {
+    let magic = mcap::MAGIC.len();
+    let Some(at) = bytes.len().checked_sub(OPCODE_LEN + FOOTER_LEN + magic) else {
+        return false;
+    };
+    let u64_at = |i: usize| u64::from_le_bytes(bytes[i..i + 8].try_into().unwrap_or([0xFF; 8]));
+    let before = |offset: u64| offset == 0 || (magic as u64..at as u64).contains(&offset);
+    at >= magic
+        && bytes[at] == op::FOOTER
+        && u64_at(at + 1) == FOOTER_LEN as u64
+        && before(u64_at(at + OPCODE_LEN))
+        && before(u64_at(at + OPCODE_LEN + 8))
+        && &bytes[at + OPCODE_LEN + FOOTER_LEN..] == mcap::MAGIC
+}
 
 /// The record's name for messages, by its MCAP opcode.
 fn record_name(opcode: u8) -> &'static str {

@@ -1,6 +1,7 @@
 //! Crafted recordings: lengths that lie, sizes that disagree, records cut short. Each is
 //! refused with the file, the byte offset and the limit broken, before anything is allocated
-//! from the lie; a file cut off at the end is still read up to its last complete record.
+//! from the lie; a file cut off at the end (a record running past the end of a file without
+//! its footer, whatever length it declares) is still read up to its last complete record.
 
 mod support;
 
@@ -52,21 +53,115 @@ fn refused(bytes: &[u8]) -> String {
     e
 }
 
-/// The magic, the header, a metadata record declaring `len` bytes and 64 bytes after it.
+/// A schema, a channel of it on topic `t` and one message on it, as records.
+fn one_message() -> Vec<u8> {
+    let mut r = support::schema(1, "s", b"{}");
+    r.extend(support::channel(1, 1, "t"));
+    r.extend(support::message(1, 1, 1, b"{}"));
+    r
+}
+
+/// The magic, the header, one message, then a metadata record declaring `len` bytes and 64
+/// bytes after it; the offset of the metadata record.
 fn lying_record(len: u64) -> (Vec<u8>, usize) {
     let mut f = support::file_start();
+    f.extend(one_message());
     let offset = f.len();
     f.extend(support::record_declaring(op::METADATA, len, &[0u8; 64]));
     (f, offset)
 }
 
+/// Reads `bytes`, which must be a file cut off at byte `offset`: the messages before it, the
+/// reason the read stopped, and no allocation from the declared length.
+fn cut_off_at(bytes: &[u8], offset: usize) -> (u64, String) {
+    let (got, largest) = read(bytes);
+    let (info, n) = got.unwrap_or_else(|e| panic!("refused, not read up to its cut: {e}"));
+    assert!(!info.complete);
+    assert!(largest < SMALL_BYTES, "largest allocation {largest} bytes");
+    let why = info.stopped.expect("a cut-off file says where it stopped");
+    assert!(why.contains(&format!("byte {offset}")), "{why}");
+    (n, why)
+}
+
 #[test]
-fn a_record_length_of_2_pow_40_is_refused_with_its_offset_and_the_limit() {
+fn a_record_length_of_2_pow_40_at_the_end_of_a_file_is_where_it_was_cut() {
     let (f, offset) = lying_record(1 << 40);
-    let e = refused(&f);
-    assert!(e.contains("crafted.mcap"), "{e}");
+    let (n, why) = cut_off_at(&f, offset);
+    assert_eq!(n, 1, "the message before the cut");
+    assert!(why.contains("metadata record"), "{why}");
+    assert!(why.contains("1099511627776"), "{why}");
+}
+
+#[test]
+fn a_record_length_of_2_pow_63_at_the_end_of_a_file_is_where_it_was_cut() {
+    let (f, offset) = lying_record(1 << 63);
+    let (n, why) = cut_off_at(&f, offset);
+    assert_eq!(n, 1, "the message before the cut");
+    assert!(why.contains("9223372036854775808"), "{why}");
+}
+
+#[test]
+fn a_chunk_a_killed_writer_left_unfinished_is_where_the_file_was_cut() {
+    // Its length is still the writer's placeholder, u64::MAX, and what follows are the
+    // complete records written into it so far.
+    let mut f = support::file_start();
+    let mut first = one_message();
+    first.extend(support::message(1, 2, 2, b"{}"));
+    f.extend(support::chunk("", first.len() as u64, &first));
+    let offset = f.len();
+    f.extend(support::unfinished_chunk(&support::message(1, 3, 3, b"{}")));
+    let (n, why) = cut_off_at(&f, offset);
+    assert_eq!(n, 2, "the messages of the finished chunk");
+    assert!(why.contains("chunk"), "{why}");
+    assert!(why.contains(&u64::MAX.to_string()), "{why}");
+}
+
+#[test]
+fn a_huge_record_length_followed_by_valid_records_of_a_closed_file_is_refused() {
+    // The file ends in its footer and magic: its writer closed it, so nothing was cut.
+    for len in [1u64 << 40, 1 << 63] {
+        let mut f = support::file_start();
+        let offset = f.len();
+        f.extend(support::record_declaring(op::METADATA, len, &one_message()));
+        f.extend(support::message(1, 2, 2, b"{}"));
+        f.extend(support::file_end());
+        let e = refused(&f);
+        assert!(e.contains("crafted.mcap"), "{e}");
+        assert!(
+            e.contains(&format!(
+                "the metadata record at byte {offset}: it declares {len} bytes"
+            )),
+            "{e}"
+        );
+        assert!(
+            e.contains(&recording::limits::MAX_RECORD_BYTES.to_string()),
+            "{e}"
+        );
+    }
+}
+
+#[test]
+fn a_record_within_the_file_longer_than_the_limit_is_refused_without_a_copy() {
+    // One byte above the limit, and the file holds it all (and no footer).
+    let len = recording::limits::MAX_RECORD_BYTES + 1;
+    let mut f = support::file_start();
+    let offset = f.len();
+    f.extend(support::record_declaring(op::METADATA, len, &[]));
+    f.resize(f.len() + len as usize + 64, 0);
+    ALLOC.reset();
+    let got = read::read_bytes(
+        Path::new("crafted.mcap"),
+        &f,
+        |_| -> Result<(), ReadError> { Ok(()) },
+    );
+    let largest = ALLOC.get();
+    let e = match got {
+        Ok(r) => panic!("not refused: stopped {:?}", r.unwrap().stopped),
+        Err(e) => e.to_string(),
+    };
+    assert!(largest < SMALL_BYTES, "largest allocation {largest} bytes");
     assert!(e.contains(&format!("byte {offset}")), "{e}");
-    assert!(e.contains("1099511627776"), "{e}");
+    assert!(e.contains(&format!("it declares {len} bytes")), "{e}");
     assert!(
         e.contains(&recording::limits::MAX_RECORD_BYTES.to_string()),
         "{e}"
@@ -74,11 +169,18 @@ fn a_record_length_of_2_pow_40_is_refused_with_its_offset_and_the_limit() {
 }
 
 #[test]
-fn a_record_length_of_2_pow_63_is_refused_with_its_offset_and_the_limit() {
-    let (f, offset) = lying_record(1 << 63);
+fn a_record_inside_a_chunk_declaring_2_pow_40_bytes_before_valid_records_is_refused() {
+    // The chunk is complete and within the file; the record lies about its length in it.
+    let mut inner = support::record_declaring(op::MESSAGE, 1 << 40, &[0u8; 22]);
+    inner.extend(one_message());
+    let mut f = support::file_start();
+    let offset = f.len();
+    f.extend(support::chunk("", inner.len() as u64, &inner));
+    f.extend(support::message(1, 2, 2, b"{}"));
     let e = refused(&f);
     assert!(e.contains(&format!("byte {offset}")), "{e}");
-    assert!(e.contains("9223372036854775808"), "{e}");
+    assert!(e.contains("record 0 of the chunk"), "{e}");
+    assert!(e.contains("1099511627776"), "{e}");
 }
 
 #[test]

@@ -108,16 +108,21 @@ fn read_one(bytes: &[u8], out: &mut Outcomes) -> Result<(), TestCaseError> {
 fn arbitrary_bytes_never_panic_nor_allocate_from_a_declared_length() {
     let out = RefCell::new(Outcomes::default());
     let start = Instant::now();
-    // Half the inputs start with the magic and a header, so that most reach the records.
-    let inputs = (any::<bool>(), vec(any::<u8>(), 0..4096));
+    // Half the inputs start with the magic and a header, so that most reach the records;
+    // half end as a closed file does (a footer and the magic), so that a length running past
+    // their end is a lie to refuse, not where the file was cut.
+    let inputs = (any::<bool>(), vec(any::<u8>(), 0..4096), any::<bool>());
     runner(16, CASES)
-        .run(&inputs, |(magic, tail)| {
+        .run(&inputs, |(magic, tail, closed)| {
             let mut bytes = if magic {
                 support::file_start()
             } else {
                 Vec::new()
             };
             bytes.extend(tail);
+            if closed {
+                bytes.extend(support::file_end());
+            }
             read_one(&bytes, &mut out.borrow_mut())
         })
         .unwrap();

@@ -150,6 +150,29 @@ pub fn chunk(compression: &str, uncompressed_size: u64, data: &[u8]) -> Vec<u8> 
     record(op::CHUNK, &b)
 }
 
+/// The start of a chunk as the `mcap` writer leaves it until the chunk is finished: the
+/// length, the sizes and the CRC still its placeholder u64::MAX (u32::MAX for the CRC), then
+/// the records written so far (`data`, uncompressed).
+pub fn unfinished_chunk(data: &[u8]) -> Vec<u8> {
+    let mut r = vec![op::CHUNK];
+    r.extend(u64::MAX.to_le_bytes());
+    r.extend(0u64.to_le_bytes());
+    r.extend(0u64.to_le_bytes());
+    r.extend(u64::MAX.to_le_bytes());
+    r.extend(u32::MAX.to_le_bytes());
+    r.extend(string(b""));
+    r.extend(u64::MAX.to_le_bytes());
+    r.extend_from_slice(data);
+    r
+}
+
+/// The end of a closed file: a footer record with no summary section, then the magic.
+pub fn file_end() -> Vec<u8> {
+    let mut f = record(op::FOOTER, &[0u8; 20]);
+    f.extend_from_slice(mcap::MAGIC);
+    f
+}
+
 /// A zstd frame that stores `content` in one raw block (RFC 8878 §3.1.1: a single-segment
 /// frame with a 1-byte content size, then a last raw block), declaring `content_size`.
 pub fn zstd_raw_frame(content: &[u8], content_size: u8) -> Vec<u8> {
