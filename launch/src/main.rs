@@ -120,6 +120,7 @@ const LOG_FILTER: &str = "info,world::process=warn,camera::process=warn,vision::
 tactile::process=warn,slip::process=warn,grasp::process=warn,actuator::process=warn,arm::process=warn";
 
 fn main() -> ExitCode {
+    runtime::per_user::owner_only_files();
     runtime::process::init_logging_with(LOG_FILTER);
     let cli = Cli::parse();
     let result = match cli.command {

@@ -118,6 +118,14 @@ fn ensure_private_dir(path: &Path, uid: u32) -> Result<(), NodeError> {
     Ok(())
 }
 
+/// Makes every file and folder this process creates from now on owner-only (umask 077), as
+/// the supervisor does before anything else: a tool that is the first to open a graph's prefix
+/// (`deftgrip run`, `top`, `echo`, `ctl`) would otherwise create iceoryx2 files others can read.
+pub fn owner_only_files() {
+    // SAFETY: umask only sets the process's file mode creation mask; it cannot fail.
+    unsafe { libc::umask(0o077) };
+}
+
 /// Refuses a root folder under which iceoryx2's event sockets of `file_prefix` could be longer
 /// than a Unix socket path may be.
 pub fn check_socket_room(root: &Path, file_prefix: &str) -> Result<(), NodeError> {

@@ -235,7 +235,10 @@ flush_ms = 50
     // cause of a safe state.
     let log = std::fs::read_to_string(p.cell.path("run").join("recorder.log")).unwrap();
     assert!(log.contains("recording stopped:"), "{log}");
-    assert!(log.contains("recording stopped: ") && log.contains(": File too large"), "{log}");
+    assert!(
+        log.contains("recording stopped: ") && log.contains(": File too large"),
+        "{log}"
+    );
     assert!(faulted_beats > 0, "no Faulted heartbeat from the recorder");
     let device = events
         .iter()
