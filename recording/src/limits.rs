@@ -45,7 +45,10 @@ pub const MAX_CHUNK_SCHEMA_BYTES: u64 = 1 << 20;
 /// record, whatever length the file declares.
 pub const MAX_RECORD_BYTES: u64 =
     MAX_CHUNK_TARGET_BYTES + MAX_CHUNK_SCHEMA_BYTES + 31 + MAX_MESSAGE_BYTES;
-const _: () = assert!(MAX_RECORD_BYTES < 64 << 20, "a record fits the 64 MiB the fuzz tests allow");
+const _: () = assert!(
+    MAX_RECORD_BYTES < 64 << 20,
+    "a record fits the 64 MiB the fuzz tests allow"
+);
 
 /// The most bytes zstd regenerates per compressed byte: a 128 KiB block from a 4-byte RLE
 /// block (RFC 8878 §3.1.1.2: a 3-byte block header and one byte, Block_Maximum_Size 128 KiB).

@@ -164,9 +164,10 @@ fn only_the_graphs_processes_are_heard() {
         assert_eq!(pid, child.id(), "the publisher's process is known");
         heard_by_supervisor.push(s.stamp.seq);
     }
-    while graph.receive(monotonic_ns()).unwrap().is_some() {
-        panic!("a graph input took a stranger's sample");
-    }
+    assert!(
+        graph.receive(monotonic_ns()).unwrap().is_none(),
+        "a graph input took a stranger's sample"
+    );
     let _ = child.stdin.take().unwrap().write_all(b"\n");
     lines.for_each(drop); // the child's test report, to its end
     assert!(child.wait().unwrap().success());

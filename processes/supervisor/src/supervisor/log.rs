@@ -155,9 +155,7 @@ impl Supervisor {
                 heartbeats: p.heartbeats,
                 deadline_misses: p.deadline_misses,
                 lateness_max_us: p.health.map_or(0.0, |h| h.lateness_max_ns as f64 / 1e3),
-                rejected_inputs: p
-                    .health
-                    .map_or([0; RejectReason::COUNT], |h| h.rejected),
+                rejected_inputs: p.health.map_or([0; RejectReason::COUNT], |h| h.rejected),
                 requested_cpu: pp.cpu,
                 requested_priority: pp.priority,
                 granted: p.health.map(|h| Grant {
