@@ -208,7 +208,13 @@ fn report_of_a_one_pick_run_has_its_plots_and_numbers() {
         .find(|c| c["name"] == "slip response")
         .unwrap();
     let n = chain["latency_ms"]["v"].as_array().unwrap().len();
-    assert!(n > 0, "no chain latency kept");
+    // The chain measures reactions to tactile samples: a pick whose egg rode the jerk out
+    // without a correction has none, and then neither count may claim any.
+    let corrected = pick["slips_corrected"].as_u64().unwrap_or(0) > 0;
+    assert!(
+        n > 0 || !corrected,
+        "corrections made but no chain latency kept"
+    );
     let summary: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(run_dir.join("summary.json")).unwrap())
             .unwrap();
