@@ -6,10 +6,9 @@
 #![allow(unsafe_code)]
 
 use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::RefCell;
+use std::cell::{Cell, RefCell};
 use std::panic::{AssertUnwindSafe, catch_unwind};
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Instant;
 
 use camera::file::{FileSource, frame_mat};
@@ -22,20 +21,30 @@ use recording::read::{self, RecordedMessage};
 use recording::writer::{ChannelDef, Recording, WriterOptions};
 use shm_types::{FrameHeader, PixelFormat, Stamp};
 
-/// The system allocator, counting the largest single request.
-struct Largest(AtomicUsize);
+/// The system allocator, counting the largest single request of each thread: the tests of this
+/// binary run in parallel threads, and one test's large buffer is not another's.
+struct Largest;
 
-// SAFETY: every method forwards to `System` with the caller's own arguments; the counter is an
-// atomic and never touches the memory.
+thread_local! {
+    // A const-initialised Cell: reading it never allocates, and it is never destroyed.
+    static LARGEST: Cell<usize> = const { Cell::new(0) };
+}
+
+fn note(size: usize) {
+    let _ = LARGEST.try_with(|l| l.set(l.get().max(size)));
+}
+
+// SAFETY: every method forwards to `System` with the caller's own arguments; the counter is a
+// thread-local cell and never touches the memory.
 unsafe impl GlobalAlloc for Largest {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        self.0.fetch_max(layout.size(), Ordering::Relaxed);
+        note(layout.size());
         // SAFETY: the caller upholds `GlobalAlloc::alloc`'s contract for `layout`.
         unsafe { System.alloc(layout) }
     }
 
     unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
-        self.0.fetch_max(layout.size(), Ordering::Relaxed);
+        note(layout.size());
         // SAFETY: as for `alloc`.
         unsafe { System.alloc_zeroed(layout) }
     }
@@ -46,17 +55,18 @@ unsafe impl GlobalAlloc for Largest {
     }
 
     unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        self.0.fetch_max(new_size, Ordering::Relaxed);
+        note(new_size);
         // SAFETY: `ptr` and `layout` come from `System` as above; the caller upholds the rest.
         unsafe { System.realloc(ptr, layout, new_size) }
     }
 }
 
 #[global_allocator]
-static ALLOC: Largest = Largest(AtomicUsize::new(0));
+static ALLOC: Largest = Largest;
 
+/// The largest single request of this thread so far.
 fn largest() -> usize {
-    ALLOC.0.load(Ordering::Relaxed)
+    LARGEST.with(Cell::get)
 }
 
 /// The largest single allocation allowed: 64 MiB, above the largest frame the camera

@@ -5,49 +5,56 @@
 #![allow(dead_code, unsafe_code)]
 
 use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
 use std::path::Path;
-use std::sync::atomic::{AtomicUsize, Ordering};
 
 use recording::writer::{ChannelDef, Recording, WriterOptions};
 use shm_types::{FrameHeader, PixelFormat, Stamp, TactileSample};
 
 /// The system allocator, counting the largest single request (alloc, zeroed alloc or the new
-/// size of a realloc) since the last [`Largest::reset`].
+/// size of a realloc) of each thread since the thread's last [`Largest::reset`]: the tests of a
+/// binary run in parallel threads, and one test's deliberate large buffer is not another's.
 #[derive(Debug)]
-pub struct Largest {
-    largest: AtomicUsize,
+pub struct Largest;
+
+thread_local! {
+    // A const-initialised Cell: reading it never allocates, and it is never destroyed.
+    static LARGEST: Cell<usize> = const { Cell::new(0) };
+}
+
+fn note(size: usize) {
+    let _ = LARGEST.try_with(|l| l.set(l.get().max(size)));
 }
 
 impl Largest {
     /// A counter at zero.
     pub const fn new() -> Self {
-        Largest {
-            largest: AtomicUsize::new(0),
-        }
+        Largest
     }
 
-    /// The largest single request so far, bytes.
+    /// The largest single request of this thread so far, bytes.
     pub fn get(&self) -> usize {
-        self.largest.load(Ordering::Relaxed)
+        LARGEST.with(Cell::get)
     }
 
-    /// Starts counting again.
+    /// Starts counting again on this thread.
     pub fn reset(&self) {
-        self.largest.store(0, Ordering::Relaxed);
+        LARGEST.with(|l| l.set(0));
     }
 }
 
 // SAFETY: every method forwards to `System` with the caller's own arguments, so `System`'s
-// guarantees are the allocator's; the counter is an atomic and never touches the memory.
+// guarantees are the allocator's; the counter is a thread-local cell and never touches the
+// memory.
 unsafe impl GlobalAlloc for Largest {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        self.largest.fetch_max(layout.size(), Ordering::Relaxed);
+        note(layout.size());
         // SAFETY: the caller upholds `GlobalAlloc::alloc`'s contract for `layout`.
         unsafe { System.alloc(layout) }
     }
 
     unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
-        self.largest.fetch_max(layout.size(), Ordering::Relaxed);
+        note(layout.size());
         // SAFETY: as for `alloc`.
         unsafe { System.alloc_zeroed(layout) }
     }
@@ -58,7 +65,7 @@ unsafe impl GlobalAlloc for Largest {
     }
 
     unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        self.largest.fetch_max(new_size, Ordering::Relaxed);
+        note(new_size);
         // SAFETY: `ptr` and `layout` come from `System` as above; the caller upholds the rest.
         unsafe { System.realloc(ptr, layout, new_size) }
     }
