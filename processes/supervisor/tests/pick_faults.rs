@@ -1715,12 +1715,42 @@ fn fault_table() {
     }
     let jerk = HOG_JERK_MM_S2 / 1000.0;
     md += &format!(
-        "\nSIGKILL world: the world process is the simulated robot and its physics, so killing it is losing the robot. There is no ground truth while it is dead, and the restarted world is a new simulation (the egg back at its start pose): the row's dropped and crushed are the truth up to the kill; the test also asserts that no other process died of the world's absence, that the new world crushes nothing, that grasp stays in SafeHold and that the hand is not opened.\n\nSIGKILL arm: while the arm process is dead nothing forwards the freeze to the arm, so the simulated arm runs on along its transport segment until the restarted arm takes orders again and grasp's SafeHold freezes it (a real arm controller stops on its own when its external control connection is lost); the hand holds throughout.\n\nSpike row: `DEFTGRIP_FAULT_SPIKE_MS=100` in the graph's environment arms the runtime's fault-injection hook and a SIGUSR1 to the slip process makes its next step busy-spin 100 ms (`runtime::cycle::arm_fault_injection`); the detection column is the time to the supervisor's `deadline` event for slip, which comes with the next 1 Hz health report. Why a hook in the runtime's loop: the spike then runs inside the real process's real step and is timed by its own loop statistics, health report and supervisor, which neither SIGSTOP (the process does not run at all) nor a mock (not the process under test) gives; it reaches every process of the graph without a per-process parameter, and it is off unless the environment arms it (without the variable SIGUSR1 does nothing). The test asserts that the slip states paused for about 100 ms ({spike_gap:.0} ms here) and flowed again, and that no stall, hang or safe state followed.\n\nCPU hog row: the detection column is the slowest of the {n} slip corrections under the hog (the test requires at least one: a flagged slip and a tactile-slip grip command applied; the jerk is {jerk} m/s² for 50 ms at the start of the transport's second segment; a run whose jerk made no slip, or whose egg was lost or slid more than 3 mm at the lift before it, is started again) ({worst:.2} ms from the tactile sample's capture to the grip applied by the actuator, for grip commands with cause TactileSlip, from the stamps the test reads); the supervisor's `slip response` chain (tactile sample → actuator state, budget 80 ms) over the same run: {chain}.\n\nBad data: a second publisher on `tactile/sample` and on `slip/state` (data topics admit four publishers; the command services admit one, see the rogue row). The consumers' input checks refuse NaN, stale (1 s old) and repeated-sequence messages; the supervisor's own read counts them and the out-of-range forces (`bad_input`). A finite 5000 N setpoint on `slip/state` is not refused by grasp: it is clamped to the crush guard (6 N a finger), and the egg held.\n"
+        "\nSIGKILL world: the world process is the simulated robot and its physics, so killing it is losing the robot. There is no ground truth while it is dead, and the restarted world is a new simulation (the egg back at its start pose): the row's dropped and crushed are the truth up to the kill; the test also asserts that no other process died of the world's absence, that the new world crushes nothing, that grasp stays in SafeHold and that the hand is not opened.\n\nSIGKILL arm: while the arm process is dead nothing forwards the freeze to the arm, so the simulated arm runs on along its transport segment until the restarted arm takes orders again and grasp's SafeHold freezes it (a real arm controller stops on its own when its external control connection is lost); the hand holds throughout.\n\nSpike row: `DEFTGRIP_FAULT_SPIKE_MS=100` in the graph's environment arms the runtime's fault-injection hook and a SIGUSR1 to the slip process makes its next step busy-spin 100 ms (`runtime::cycle::arm_fault_injection`); the detection column is the time to the supervisor's `deadline` event for slip, which comes with the next 1 Hz health report. Why a hook in the runtime's loop: the spike then runs inside the real process's real step and is timed by its own loop statistics, health report and supervisor, which neither SIGSTOP (the process does not run at all) nor a mock (not the process under test) gives; it reaches every process of the graph without a per-process parameter, and it is off unless the environment arms it (without the variable SIGUSR1 does nothing). The test asserts that the slip states paused for about 100 ms ({spike_gap:.0} ms here) and flowed again, and that no stall, hang or safe state followed.\n\nCPU hog row: the detection column is the slowest of the {n} slip corrections under the hog (the test requires at least one: a flagged slip and a tactile-slip grip command applied; the jerk is {jerk} m/s² for 50 ms at the start of the transport's second segment; a run whose jerk made no slip, or whose egg was lost or slid more than 3 mm at the lift before it, is started again) ({worst:.2} ms from the tactile sample's capture to the grip applied by the actuator, for grip commands with cause TactileSlip, from the stamps the test reads); the supervisor's `slip response` chain (tactile sample → actuator state, budget 80 ms) over the same run: {chain}.\n\nA stranger's bad data: the test process, which is not of the graph (not the supervisor's child), publishes NaN, out-of-range, stale and repeated-sequence samples and setpoints on `tactile/sample` and `slip/state`; slip and grasp refuse every one as `Foreign` before any other check (`docs/security.md`). The same content from a graph process is refused by its reason (NaN, range, stale, repeat, future stamps, sequence jumps): `faults.rs`, `nan_out_of_range_stale_repeated_future_and_jumping_samples_are_rejected_and_logged`.\n\nRogue in a grasp restart: grasp is SIGKILLed in transport and a stranger takes `grasp/grip_command`'s only slot once the dead grasp's resources are removed, then commands Open for 600 ms; detection is from the slot taken to the actuator's `rejected_inputs` event (with its next 1 Hz health report); restart is grasp's, which can open its publisher only once the stranger lets go.\n\nSIGKILL supervisor: every child is sent SIGTERM by the kernel when its supervisor dies (`PR_SET_PDEATHSIG`, `docs/supervisor.md`) and stops as at the end of a run; the safe-state column is the time until every child was gone. The actuator's stop keeps the last grip (a real servo holds it with torque on) and never opens the hand.\n\nWall clock: libfaketime moves CLOCK_REALTIME of the supervisor, the graph's only reader of the wall clock (event and file times), an hour ahead and then back while the egg is carried; the test reads the supervisor's wall time from the events it writes to prove the jump arrived.\n"
     );
+    md += FAULTS_ELSEWHERE;
     let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../docs/faults.md");
     std::fs::write(&path, md).unwrap();
     eprintln!("wrote {}", path.display());
 }
+
+/// Rows measured by other tests, on a process against its real peer (a fake servo, a
+/// pseudo-terminal board, a full disk), not on the pick; written below the table.
+const FAULTS_ELSEWHERE: &str = "
+## Measured by the processes' own tests
+
+These faults need a device or a disk the simulated cell does not have, so their tests run the
+real process or library against the real peer: `deftgrip-fake-dynamixel` on a pseudo-terminal
+for the servos, a pseudo-terminal board for the tactile sampler, `/dev/full` and a file-size
+limit for the disks. Times as those tests measured them on the same machine; each row names its
+test.
+
+| fault | detection | reaction | test |
+|---|---|---|---|
+| tactile cable unplugged | the board reports Faulted 5 ms after the unplug | heartbeat Faulted: HOLD + freeze arm, as for a dead sampler | `tactile` `serial::tests::an_unplugged_board_is_a_lost_board_within_a_read_timeout` |
+| garbage tactile stream (no valid line; 1e30 N lines) | Faulted 107 ms after the last valid line (`silent_ms` 100) | nothing of it published, every line counted; recovers on the next valid line | `tactile` `process::tests::the_sampler_publishes_no_implausible_force_and_reports_a_garbage_stream_faulted` |
+| servo bus silent 1 s while holding | fault 602 ms after the silence; heartbeat Faulted | HOLD at the last grip, torque stays on; the grip is still held when the bus answers, fault cleared 10 ms later | `actuator` `fake_servo::a_servo_bus_silent_for_1_s_while_holding_keeps_the_grip_and_recovers` |
+| servo overload bit | the first status carrying it | a counted fault; HOLD at the last grip with torque on | `actuator` `fake_servo::the_overload_bit_is_a_fault_that_holds_the_last_grip_with_torque_on` |
+| servo overheating (holding unsafe) | torque off 10 ms after the error | RELEASE-POWER while the error stands | `actuator` `fake_servo::an_overheating_servo_is_turned_off_and_stays_off` |
+| actuator reports torque off or a servo fault in transport | the next hand state | grasp enters SafeHold, freezes the arm, commands Hold | `grasp` `torque_off_in_transport_is_a_safe_hold_that_freezes_the_arm_and_goes_no_further` |
+| camera frozen, fresh stamps | from the 30th identical frame in a row (`frozen_frames`) | frames withheld, heartbeat Faulted; vision goes stale (degraded) | `camera` `process::tests::a_file_camera_whose_frames_stop_changing_is_faulted_and_withholds_them_until_they_change` |
+| `events.jsonl` on a full disk | the first write | lines dropped and counted, retried every second; supervision (a crash restarted) goes on | `supervisor` `full_disk::a_supervisor_whose_event_log_is_on_a_full_disk_still_restarts_a_crashed_process` |
+| recorder on a full disk | the first failed write, within a second | recording stops, heartbeat Faulted, continue degraded; 0 safe-state orders, the pick completes | `supervisor` `full_disk::a_recorder_on_a_full_disk_stops_recording_says_so_and_the_pick_goes_on` |
+| recorder SIGKILL | – | the file reads up to its cut | `recorder` `cut_off::a_sigkilled_recorder_leaves_a_file_readable_up_to_its_last_complete_chunk` |
+| a second graph on the same prefix | at start | refused, exit 4, naming the running graph | `supervisor` `shm_hygiene::a_second_graph_on_a_prefix_in_use_is_refused_with_the_name_of_the_first` |
+| crafted MCAP (record length 2^40, 2^63; huge chunks) | on read | refused with file, offset and limit, or read up to a cut; nothing allocated from it | `recording` `crafted`, `fuzz_mcap` (20 000 + 50 000 seeded inputs) |
+| crafted camera frame header (stride 0, 70000×70000) | on read | refused before any allocation | `camera` `frame_headers` (20 000 seeded headers) |
+| graph files: `../../x`, `max_age = \"0 ns\"`, 40 000 processes | `deftgrip check`, before start | refused with the line; 40 000 processes in well under a second | `deftgrip` `check`, `runtime` `graph_file_fuzz` (30 000 seeded inputs) |
+";
 
 const FAULTS_HEADER: &str = "# Fault table
 
@@ -1729,8 +1759,8 @@ pick_faults -- --ignored fault_table` (release build, after `cargo build --relea
 --bins`, on the machine it ran on): every fault injected on the whole simulated cell
 (`processes/supervisor/tests/graphs/pick-faults.toml`, one boiled egg) while the egg is held in
 transport. Times in milliseconds from the injection: *detection* to the supervisor's event,
-*safe state* to its HOLD + FreezeArm order (for the supervisor's own death: to the actuator's
-watchdog HOLD after grasp is killed too), *restart* as the supervisor measured it (kill or death
+*safe state* to its HOLD + FreezeArm order (for the supervisor's own death: until every child
+ended with it), *restart* as the supervisor measured it (kill or death
 to the first heartbeat of the new instance). *Dropped* and *crushed* from the world's ground
 truth (`world/truth`) over the whole run (for the world's own death: up to the kill). Supervisor
 settings: `stall_ms` 300 and `hang_ms` 1000 (its defaults) for the SIGSTOP and spike rows, 3000
@@ -1745,7 +1775,8 @@ is never opened) — and Resume when the process beats again. A restarted grasp 
 re-initialise: it finds the actuator gripping, adopts that grip and stays in SafeHold. Vision and
 the camera are not critical while tactile sensing is on (continue degraded; the pick goes on to
 its place). A busy spike in a step is a deadline miss, logged from the process's health report,
-not a stall. Bad data is refused by the consuming process's input checks and counted by the
+not a stall. A message from a process that is not of the graph is refused as foreign; bad data
+from a graph process is refused by the consuming process's input checks and counted by the
 supervisor; a second publisher on a command service is refused by iceoryx2.
 
 | fault | expected reaction | detection | safe state | restart | dropped | crushed |
