@@ -460,8 +460,9 @@ pub struct Health {
     pub rt_priority: i32,
     /// Bit 0 memory locked (mlockall granted).
     pub rt_flags: u32,
-    /// Zero; keeps the layout free of padding.
-    pub reserved: u32,
+    /// Lines of its event log that could not be written (a full disk) so far: the supervisor's
+    /// own report; 0 from every other process.
+    pub log_dropped: u32,
 }
 const _: () = assert!(size_of::<Health>() == 152 && align_of::<Health>() == 8);
 

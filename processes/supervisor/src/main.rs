@@ -26,7 +26,7 @@ use runtime::graph::{Graph, PREFIX_ENV};
 use runtime::node::{Ipc, Node};
 use runtime::{Output, spawn};
 use shm_types::service;
-use shm_types::{BudgetViolation, SafetyOrder};
+use shm_types::{BudgetViolation, Health, SafetyOrder, Stamp};
 use supervisor::clock::compact_utc;
 use supervisor::{Action, CLEANUP_LIMIT, Clock, Observation, Plan, Supervisor, SystemClock};
 
@@ -284,6 +284,11 @@ fn run(args: &Args) -> Result<ExitCode> {
     };
     let mut orders: Output<SafetyOrder> = Output::new(&node, service::SUPERVISOR_ORDER)?;
     let mut violations: Output<BudgetViolation> = Output::new(&node, service::VIOLATION)?;
+    // The supervisor's own health report (1 Hz): its loop count and the event-log lines a full
+    // disk made it drop, on `graph/health` beside its processes' reports.
+    let mut health: Output<Health> = Output::new(&node, service::HEALTH)?;
+    let mut loops = 0u64;
+    let mut last_health = 0u64;
     let mut watches = watch::open_all(&node, &plan.topics)?;
 
     let bin_dir = args.bin_dir.clone().unwrap_or_else(spawn::bin_dir);
@@ -344,6 +349,18 @@ fn run(args: &Args) -> Result<ExitCode> {
             }
         }
         let now = clock.monotonic_ns();
+        loops += 1;
+        if now.saturating_sub(last_health) >= 1_000_000_000 {
+            last_health = now;
+            let mut h = <Health as bytemuck::Zeroable>::zeroed();
+            h.stamp = Stamp::captured_at(now);
+            h.loop_count = loops;
+            h.cpu = -1;
+            h.log_dropped = u32::try_from(log.dropped).unwrap_or(u32::MAX);
+            if let Err(e) = health.send(h) {
+                tracing::warn!("cannot publish the supervisor's health: {e}");
+            }
+        }
         if args.duration_s > 0.0
             && !stopping
             && now.saturating_sub(started) as f64 / 1e9 >= args.duration_s

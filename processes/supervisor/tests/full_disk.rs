@@ -82,8 +82,25 @@ idle_ms = 60000
     for name in ["events.jsonl", "summary.md"] {
         std::os::unix::fs::symlink("/dev/full", run.join(name)).unwrap();
     }
+    // What the supervisor says of its log on `graph/health`, read while it runs.
+    let probe = runtime::Node::open(&cell.prefix, "probe", 90).unwrap();
+    let healths: Input<shm_types::Health> = Input::new(&probe, service::HEALTH, None).unwrap();
     let mut sup = cell.supervisor(&g, "run", &["--duration-s", "6", "--quiet-summary"]);
-    let status = wait_for(&mut sup, Duration::from_secs(60)).expect("the supervisor ended");
+    let until = std::time::Instant::now() + Duration::from_secs(60);
+    let mut reported_dropped = 0u32;
+    let status = loop {
+        while let Ok(Some(h)) = healths.receive(monotonic_ns()) {
+            reported_dropped = reported_dropped.max(h.log_dropped);
+        }
+        if let Some(status) = sup.try_wait().unwrap() {
+            break status;
+        }
+        assert!(
+            std::time::Instant::now() < until,
+            "the supervisor did not end"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    };
     let stderr = cell.stderr("run");
     assert!(status.success(), "{status:?}: {stderr}");
 
@@ -120,6 +137,11 @@ idle_ms = 60000
         "every printed event was a dropped line: {detail}"
     );
     assert!(count_before(detail, "failed writes") >= 1, "{detail}");
+    // And on `graph/health`, while it ran: lines dropped, never more than in the end.
+    assert!(
+        reported_dropped > 0 && u64::from(reported_dropped) <= count_before(detail, "dropped"),
+        "the supervisor's health reported {reported_dropped} dropped lines: {detail}"
+    );
     assert_eq!(
         std::fs::read_link(run.join("events.jsonl")).unwrap(),
         Path::new("/dev/full")
