@@ -311,6 +311,16 @@ impl Pick {
         }
     }
 
+    /// Stops the cell and completes `row` with the world's truth over the whole run.
+    fn finish(&mut self, row: Row) -> Row {
+        self.stop();
+        Row {
+            dropped: self.dropped(),
+            crushed: self.crushed(),
+            ..row
+        }
+    }
+
     fn row(&self, fault: &str, expected: &'static str) -> Row {
         Row {
             fault: fault.into(),
@@ -725,12 +735,7 @@ fn sigstop_supervisor() -> Row {
         "SIGSTOP supervisor 2 s in transport",
         "none: the graph runs on; the supervisor blames no process for its own stop",
     );
-    p.stop();
-    Row {
-        dropped: p.dropped(),
-        crushed: p.crushed(),
-        ..row
-    }
+    p.finish(row)
 }
 
 /// Where Debian's libfaketime (package `libfaketime`, installed by `launch/deftgrip test`) is.
@@ -817,12 +822,7 @@ fn wall_clock_jump() -> Row {
         "wall clock +1 h, then −1 h, in transport",
         "none: stamps, ages and stall detection run on CLOCK_MONOTONIC; event wall times follow",
     );
-    p.stop();
-    Row {
-        dropped: p.dropped(),
-        crushed: p.crushed(),
-        ..row
-    }
+    p.finish(row)
 }
 
 /// SIGSTOP of `process` for `stop`, then SIGCONT.
@@ -884,12 +884,7 @@ fn sigstop(process: &str, stop: Duration) -> Row {
     p.watch(Duration::from_millis(500));
     // Without a safe state the pick goes on to its place.
     p.assert_safe(stop >= Duration::from_millis(300));
-    p.stop();
-    Row {
-        dropped: p.dropped(),
-        crushed: p.crushed(),
-        ..row
-    }
+    p.finish(row)
 }
 
 /// A stranger (the test's own process, not of the graph) publishes on `tactile/sample` and on
@@ -1082,12 +1077,7 @@ fn rogue_in_grasp_restart() -> Row {
         p.opens
     );
     p.assert_safe(true);
-    p.stop();
-    Row {
-        dropped: p.dropped(),
-        crushed: p.crushed(),
-        ..row
-    }
+    p.finish(row)
 }
 
 /// While slip is stopped (SIGSTOP, 500 ms: a stall), a stranger publishes heartbeats in slip's
@@ -1140,12 +1130,7 @@ fn forged_heartbeat() -> Row {
     drop(beats);
     drop(forger);
     p.assert_safe(true);
-    p.stop();
-    Row {
-        dropped: p.dropped(),
-        crushed: p.crushed(),
-        ..row
-    }
+    p.finish(row)
 }
 
 /// A busy thread on every core while a jerk at the start of transport makes the object slip:
