@@ -174,6 +174,14 @@ pub struct VisionParams {
     pub object_hsv: HsvRanges,
     /// Regions smaller than this are noise and ignored, pixels.
     pub min_region_px: u32,
+    /// Side of the square kernel of a morphological opening of each thresholded mask, pixels:
+    /// it removes specks, lines and spurs narrower than the kernel before the contours are
+    /// found. 0 (or 1) = none, paper 000's masks as thresholded (§III-C filters by size only).
+    pub mask_open_px: u32,
+    /// Side of the elliptical kernel of the closing that follows the opening: it bridges gaps and notches
+    /// narrower than the kernel, so a rim or a highlight that splits an object's region for a
+    /// frame does not make its bounding box (eq. 8) flicker. 0 (or 1) = none.
+    pub mask_close_px: u32,
     /// Contour lines are drawn 1 px wide and then dilated by this radius before they are
     /// intersected (§III-C): regions of different colour never share a pixel, so their outlines
     /// only overlap once they lie within about twice this radius of each other.
@@ -235,6 +243,10 @@ impl Default for VisionParams {
             }
             .into(),
             min_region_px: 50,
+            // Small enough to keep paper 000's smallest food (the chip, ≈ 280 px at 320×256)
+            // whole; see docs/vision-offline.md, "Mask clean-up".
+            mask_open_px: 3,
+            mask_close_px: 5,
             contour_radius_px: 2,
             contact_overlap_px: 20,
             ifg1_threshold: 1.0,
@@ -308,6 +320,17 @@ impl VisionParams {
         }
         if self.overlay_every == 0 {
             return bad("overlay_every", "must be at least 1".into());
+        }
+        for (key, v) in [
+            ("mask_open_px", self.mask_open_px),
+            ("mask_close_px", self.mask_close_px),
+        ] {
+            if v > 31 || (v > 1 && v.is_multiple_of(2)) {
+                return bad(
+                    key,
+                    format!("{v}: 0 (none) or an odd kernel side up to 31 px (3, 5, 7, …)"),
+                );
+            }
         }
         if self.contour_radius_px > 20 {
             return bad(
@@ -389,5 +412,22 @@ mod tests {
         };
         let e = p.validate().unwrap_err().to_string();
         assert!(e.contains("lk_window_px") && e.contains("odd"), "{e}");
+        for (open, close, key) in [(4, 5, "mask_open_px"), (3, 33, "mask_close_px")] {
+            let p = VisionParams {
+                mask_open_px: open,
+                mask_close_px: close,
+                ..VisionParams::default()
+            };
+            let e = p.validate().unwrap_err().to_string();
+            assert!(e.contains(key) && e.contains("odd"), "{e}");
+        }
+        for off in [0, 1] {
+            let p = VisionParams {
+                mask_open_px: off,
+                mask_close_px: off,
+                ..VisionParams::default()
+            };
+            p.validate().unwrap();
+        }
     }
 }

@@ -20,7 +20,7 @@ use crate::{FrameMismatch, VisionError};
 pub mod stage {
     /// HSV conversion.
     pub const HSV: usize = 0;
-    /// Hand and object thresholds.
+    /// Hand and object thresholds, and the masks' opening and closing.
     pub const THRESHOLD: usize = 1;
     /// Regions, contours, areas, centroids, overlap.
     pub const CONTOURS: usize = 2;
@@ -132,6 +132,9 @@ pub struct Vision {
     prev_gray: Mat,
     have_prev_gray: bool,
     kernel: Mat,
+    /// Kernels of the masks' opening and closing (`mask_open_px`, `mask_close_px`), if any.
+    open_kernel: Option<Mat>,
+    close_kernel: Option<Mat>,
     contours: Vector<Vector<Point>>,
     hand_contours: Vector<Vector<Point>>,
     object_contours: Vector<Vector<Point>>,
@@ -213,6 +216,35 @@ fn threshold_all(
     Ok(())
 }
 
+/// A kernel of `shape` and side `side`, or `None` for 0 and 1 (no operation).
+fn clean_up_kernel(shape: i32, side: u32) -> Result<Option<Mat>, VisionError> {
+    if side <= 1 {
+        return Ok(None);
+    }
+    let s = side as i32;
+    Ok(Some(imgproc::get_structuring_element_def(
+        shape,
+        Size::new(s, s),
+    )?))
+}
+
+/// The opening, then the closing, of `mask` (`tmp` is scratch of the same size): specks and
+/// spurs narrower than the opening's kernel go, gaps narrower than the closing's are bridged.
+fn clean_up(
+    mask: &mut Mat,
+    tmp: &mut Mat,
+    open: Option<&Mat>,
+    close: Option<&Mat>,
+) -> Result<(), VisionError> {
+    for (op, kernel) in [(imgproc::MORPH_OPEN, open), (imgproc::MORPH_CLOSE, close)] {
+        if let Some(k) = kernel {
+            imgproc::morphology_ex_def(mask, tmp, op, k)?;
+            std::mem::swap(mask, tmp);
+        }
+    }
+    Ok(())
+}
+
 /// Centroid of the first moments, or `None` for an empty region.
 fn centroid(m: &core::Moments) -> Option<Uv> {
     (m.m00 > 0.0).then(|| Uv::new((m.m10 / m.m00) as f32, (m.m01 / m.m00) as f32))
@@ -254,6 +286,11 @@ impl Vision {
                 imgproc::MORPH_RECT,
                 Size::new(2 * r + 1, 2 * r + 1),
             )?,
+            // A square opening leaves every region made of whole squares (a finger, a box)
+            // exactly as thresholded; an elliptical closing bridges gaps without squaring off
+            // a round food's outline.
+            open_kernel: clean_up_kernel(imgproc::MORPH_RECT, params.mask_open_px)?,
+            close_kernel: clean_up_kernel(imgproc::MORPH_ELLIPSE, params.mask_close_px)?,
             contours: Vector::new(),
             hand_contours: Vector::new(),
             object_contours: Vector::new(),
@@ -379,6 +416,14 @@ impl Vision {
             &mut self.range_tmp,
             &mut self.wrap_tmp,
         )?;
+        for raw in [&mut self.hand_raw, &mut self.object_raw] {
+            clean_up(
+                raw,
+                &mut self.range_tmp,
+                self.open_kernel.as_ref(),
+                self.close_kernel.as_ref(),
+            )?;
+        }
         self.stage_ns[stage::THRESHOLD] = elapsed_ns(t);
 
         let t = Instant::now();

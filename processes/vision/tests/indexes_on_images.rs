@@ -162,7 +162,13 @@ fn ifg3_is_the_u_motion_of_the_tracked_contour_points() {
 
 #[test]
 fn a_known_covered_hand_area_gives_ifg4() {
-    let mut rig = Rig::new(&VisionParams::default());
+    // The masks as thresholded (paper 000): the default closing rounds the notch the object
+    // cuts into the finger by 4 px, which eq. (6) would then count.
+    let mut rig = Rig::new(&VisionParams {
+        mask_open_px: 0,
+        mask_close_px: 0,
+        ..VisionParams::default()
+    });
     let out = rig.step(&touching(), Phase::Close);
     assert_eq!(kinds(&out), [(VisionEventKind::Contact, 0)]);
     // H(0) = 2 fingers × 40 × 120 = 9600 px, latched at contact.
@@ -427,4 +433,108 @@ fn a_two_colour_gripper_is_one_hand_when_both_ranges_are_given() {
     let (one, one_area) = centroid(blue.into());
     assert!((one[0] - 269.5).abs() < 0.6, "one-range centroid {one:?}");
     assert_eq!(one_area, 40 * 120);
+}
+
+/// Paints `rect` of `pixels` (a W × H BGR frame) in `bgr`.
+fn paint(pixels: &mut [u8], rect: Rect, bgr: [u8; 3]) {
+    for v in rect.y..rect.y + rect.height {
+        for u in rect.x..rect.x + rect.width {
+            let i = (v as usize * W as usize + u as usize) * 3;
+            pixels[i..i + 3].copy_from_slice(&bgr);
+        }
+    }
+}
+
+/// The object's area and bounding box (x, y, w, h) in `pixels` with `params`.
+fn object_of(pixels: &[u8], params: &VisionParams) -> (u32, [f32; 4]) {
+    let frame = Mat::new_rows_cols_with_bytes::<Vec3b>(H as i32, W as i32, pixels).unwrap();
+    let mut v = Vision::new(&VisionParams {
+        width_px: W,
+        height_px: H,
+        ..params.clone()
+    })
+    .unwrap();
+    let out = v.step(&frame, &header(1), 0, Phase::Transport).unwrap();
+    (out.indexes.object_area_px, out.indexes.object_bbox_px)
+}
+
+fn without_clean_up() -> VisionParams {
+    VisionParams {
+        mask_open_px: 0,
+        mask_close_px: 0,
+        ..VisionParams::default()
+    }
+}
+
+#[test]
+fn the_opening_removes_a_one_pixel_spur_that_would_stretch_the_bounding_box() {
+    // A 1 px wide streak of the object's colour (a reflection along an edge) 30 px long,
+    // standing on the object's top edge: as thresholded it joins the object's region and its
+    // bounding box grows by 30 px; opened with the default 3 px square, it is gone.
+    let scene = touching();
+    let mut pixels = scene.to_vec();
+    paint(
+        &mut pixels,
+        Rect::new(320, 150, 1, 30),
+        vision::synthetic::OBJECT_BGR,
+    );
+    let (_, raw) = object_of(&pixels, &without_clean_up());
+    assert_eq!(
+        raw[3], 110.0,
+        "the spur joins the region as thresholded: {raw:?}"
+    );
+    let (area, cleaned) = object_of(&pixels, &VisionParams::default());
+    assert_eq!(cleaned, [290.0, 180.0, 60.0, 80.0]);
+    assert_eq!(area, 60 * 80, "a rectangle is left exactly as it was");
+}
+
+#[test]
+fn the_closing_bridges_a_rim_that_splits_the_object_for_a_frame() {
+    // A 3 px band of background across the object 20 px below its top (a rim catching the
+    // light, a lid's edge): as thresholded the largest region is the lower part, 57 px high,
+    // and eq. (8) would read the lost top as a rotation; closed with the default 5 px
+    // ellipse the object is whole again.
+    let scene = touching();
+    let mut pixels = scene.to_vec();
+    paint(
+        &mut pixels,
+        Rect::new(290, 200, 60, 3),
+        vision::synthetic::BACKGROUND_BGR,
+    );
+    let (_, raw) = object_of(&pixels, &without_clean_up());
+    assert_eq!(
+        raw[3], 57.0,
+        "as thresholded the rim splits the object: {raw:?}"
+    );
+    let (_, cleaned) = object_of(&pixels, &VisionParams::default());
+    assert_eq!(cleaned, [290.0, 180.0, 60.0, 80.0]);
+}
+
+#[test]
+fn the_default_clean_up_keeps_a_chip_sized_object_whole() {
+    // Paper 000's smallest food, the chip, is about 280 px at the simulated cell's 320 × 256:
+    // an ellipse of 21 × 17 px. The default opening and closing keep its area within 3 % and
+    // its bounding box to the pixel.
+    let scene = Scene {
+        width_px: W,
+        height_px: H,
+        left: Rect::new(270, 160, 10, 40),
+        right: Rect::new(361, 160, 10, 40),
+        object: Shape::Ellipse {
+            cu: 320.0,
+            cv: 180.0,
+            a: 10.5,
+            b: 8.5,
+        },
+        texture: true,
+    };
+    let pixels = scene.to_vec();
+    let (raw_area, raw_box) = object_of(&pixels, &without_clean_up());
+    assert!((260..300).contains(&raw_area), "chip area {raw_area}");
+    let (area, bbox) = object_of(&pixels, &VisionParams::default());
+    assert!(
+        (area as f32 - raw_area as f32).abs() <= 0.03 * raw_area as f32,
+        "clean-up changed the chip from {raw_area} to {area} px"
+    );
+    assert_eq!(bbox, raw_box);
 }
