@@ -44,7 +44,13 @@ With --collision, collisions.csv, one row per check of paper 002's watch:
   frame, clusters (x-means), samples, global_u/v (the dominant flow removed, px per check),
   area_x/y/w/h (the area ahead of the hand), finger (0 left, 1 right; empty: no collision),
   ratio (a/n of the cluster), inside/total (its samples in the area / in the image),
-  cluster_u/v (its flow relative to the dominant one), centroid_u/v, flow_ms, cluster_ms";
+  cluster_u/v (its flow relative to the dominant one), centroid_u/v, flow_ms, cluster_ms,
+  moving_samples, moving_u/v, moving_centroid_u/v (the largest cluster moving against the scene,
+  collision or not; 0 samples: none), motion_u/v (the hand motion that oriented the area)
+
+--hand-motion FILE: a CSV with a header and the columns frame,du_px,dv_px: the hand's image
+motion since the previous frame, as the robot knows it (kinematics and camera calibration),
+one row for every frame read; it replaces the segmented hand's centroid motion.";
 
 /// Frames in a row in which hand and object must move together for the transport to start
 /// when `--transport-from` is not given.
@@ -102,9 +108,83 @@ pub struct OfflineArgs {
     /// every `collision_every`-th one; `collisions.csv` gets one row per check.
     #[arg(long, conflicts_with = "transport_from")]
     pub collision: bool,
+    /// With --collision: the hand's known image motion per frame, a CSV with the columns
+    /// frame,du_px,dv_px (see below), instead of the segmented hand's.
+    #[arg(long, requires = "collision", value_name = "CSV")]
+    pub hand_motion: Option<PathBuf>,
     /// Write an overlay for every n-th frame (and for every frame with an event); 0 = none.
     #[arg(long, default_value_t = 10)]
     pub overlay_every: u32,
+}
+
+/// One row of a `--hand-motion` file.
+#[derive(Debug, serde::Deserialize)]
+struct MotionRow {
+    frame: u64,
+    du_px: f32,
+    dv_px: f32,
+}
+
+/// The hand's known image motion per input frame, from a `--hand-motion` CSV.
+#[derive(Debug)]
+pub struct HandMotion {
+    path: PathBuf,
+    rows: std::collections::BTreeMap<u64, vision::indexes::Uv>,
+}
+
+impl HandMotion {
+    /// Reads `path`: a header and the columns `frame,du_px,dv_px`, one row per frame; a frame
+    /// given twice or a value that is not a finite number is refused with its line.
+    pub fn read(path: &Path) -> anyhow::Result<HandMotion> {
+        let mut reader = csv::ReaderBuilder::new()
+            .trim(csv::Trim::All)
+            .from_path(path)
+            .with_context(|| format!("cannot read the hand motion {}", path.display()))?;
+        let mut rows = std::collections::BTreeMap::new();
+        for row in reader.deserialize::<MotionRow>() {
+            let row = row.map_err(|e| {
+                let line = e.position().map_or(0, csv::Position::line);
+                anyhow::anyhow!(
+                    "{}:{line}: {e}; expected the columns frame,du_px,dv_px (frame a whole number,                      du_px and dv_px the hand's image motion since the previous frame, pixels)",
+                    path.display()
+                )
+            })?;
+            if !(row.du_px.is_finite() && row.dv_px.is_finite()) {
+                bail!(
+                    "{}: frame {}: du_px, dv_px must be finite numbers",
+                    path.display(),
+                    row.frame
+                );
+            }
+            let motion = vision::indexes::Uv::new(row.du_px, row.dv_px);
+            if rows.insert(row.frame, motion).is_some() {
+                bail!("{}: frame {} is given twice", path.display(), row.frame);
+            }
+        }
+        if rows.is_empty() {
+            bail!("{}: no rows (expected frame,du_px,dv_px)", path.display());
+        }
+        Ok(HandMotion {
+            path: path.to_path_buf(),
+            rows,
+        })
+    }
+
+    /// The motion of input frame `frame`; an error naming the range the file covers when it has
+    /// no row for it.
+    pub fn at(&self, frame: u64) -> anyhow::Result<vision::indexes::Uv> {
+        self.rows.get(&frame).copied().with_context(|| {
+            let (first, last) = (
+                self.rows.keys().next().copied().unwrap_or(0),
+                self.rows.keys().next_back().copied().unwrap_or(0),
+            );
+            format!(
+                "{}: no row for frame {frame} (the file gives {} frames, {first}–{last});                  give one row for every frame read",
+                self.path.display(),
+                self.rows.len()
+            )
+        })
+    }
 }
 
 #[derive(Debug, Serialize)]
@@ -298,6 +378,11 @@ pub fn run(args: &OfflineArgs) -> anyhow::Result<()> {
         None
     };
     let mut checks: Vec<CheckRecord> = Vec::new();
+    let motion = args
+        .hand_motion
+        .as_deref()
+        .map(HandMotion::read)
+        .transpose()?;
     let mut timing = Timing::default();
     while args.max_frames.is_none_or(|m| k < m) && args.to.is_none_or(|t| read <= t) {
         let captured = match source.capture(&mut pixels, stride)? {
@@ -334,9 +419,22 @@ pub fn run(args: &OfflineArgs) -> anyhow::Result<()> {
         let mut collided = None;
         if let Some(w) = watch.as_mut() {
             let before = w.checks();
-            collided = w.step(&mat, &vision, &ix, phase)?;
+            let known = motion.as_ref().map(|m| m.at(args.from + k)).transpose()?;
+            collided = w.step_with_motion(&mat, &vision, &ix, phase, known)?;
             if let Some(c) = w.last_check().filter(|_| w.checks() > before) {
-                checks.push(CheckRecord::new(args.from + k, c));
+                let hand = w.last_view().map_or(Default::default(), |v| v.motion);
+                checks.push(CheckRecord::new(args.from + k, c, hand));
+                let n = checks.len() as u64 - 1;
+                if args.overlay_every > 0
+                    && (n.is_multiple_of(u64::from(args.overlay_every)) || collided.is_some())
+                {
+                    overlay::draw_collision(w, &vision, &mat, &mut overlay_img)?;
+                    let path = args.out.join(format!("collision-{:06}.png", args.from + k));
+                    if !imgcodecs::imwrite(&path, &overlay_img, &Vector::new())? {
+                        bail!("OpenCV could not write {}", path.display());
+                    }
+                    overlays += 1;
+                }
             }
         }
         start.observe(k, &ix);
@@ -375,6 +473,7 @@ pub fn run(args: &OfflineArgs) -> anyhow::Result<()> {
             });
         }
         if args.overlay_every > 0
+            && !args.collision
             && (k.is_multiple_of(u64::from(args.overlay_every)) || !out.events().is_empty())
         {
             overlay::draw(&vision, &mat, &ix, &mut overlay_img)?;
@@ -458,11 +557,16 @@ struct CheckRecord {
     centroid: [f32; 2],
     flow_ms: f32,
     cluster_ms: f32,
+    moving_samples: u32,
+    moving_flow: [f32; 2],
+    moving_centroid: [f32; 2],
+    hand_motion: [f32; 2],
 }
 
 impl CheckRecord {
-    fn new(frame: u64, c: &vision::collision::Check) -> CheckRecord {
+    fn new(frame: u64, c: &vision::collision::Check, hand: vision::indexes::Uv) -> CheckRecord {
         let hit = c.collision;
+        let moving = c.moving;
         CheckRecord {
             frame,
             clusters: c.clusters,
@@ -477,19 +581,23 @@ impl CheckRecord {
             centroid: hit.map_or([0.0; 2], |h| [h.centroid.u, h.centroid.v]),
             flow_ms: c.flow_us as f32 / 1e3,
             cluster_ms: c.cluster_us as f32 / 1e3,
+            moving_samples: moving.map_or(0, |m| m.samples),
+            moving_flow: moving.map_or([0.0; 2], |m| [m.flow.u, m.flow.v]),
+            moving_centroid: moving.map_or([0.0; 2], |m| [m.centroid.u, m.centroid.v]),
+            hand_motion: [hand.u, hand.v],
         }
     }
 }
 
 /// The columns of `collisions.csv`, one row per check of the collision watch.
-pub const COLLISION_COLUMNS: &str = "frame,clusters,samples,global_u,global_v,area_x,area_y,area_w,area_h,finger,ratio,inside,total,cluster_u,cluster_v,centroid_u,centroid_v,flow_ms,cluster_ms";
+pub const COLLISION_COLUMNS: &str = "frame,clusters,samples,global_u,global_v,area_x,area_y,area_w,area_h,finger,ratio,inside,total,cluster_u,cluster_v,centroid_u,centroid_v,flow_ms,cluster_ms,moving_samples,moving_u,moving_v,moving_centroid_u,moving_centroid_v,motion_u,motion_v";
 
 fn checks_csv(checks: &[CheckRecord]) -> String {
     let mut s = format!("{COLLISION_COLUMNS}\n");
     for c in checks {
         let _ = writeln!(
             s,
-            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
             c.frame,
             c.clusters,
             c.samples,
@@ -508,7 +616,14 @@ fn checks_csv(checks: &[CheckRecord]) -> String {
             c.centroid[0],
             c.centroid[1],
             c.flow_ms,
-            c.cluster_ms
+            c.cluster_ms,
+            c.moving_samples,
+            c.moving_flow[0],
+            c.moving_flow[1],
+            c.moving_centroid[0],
+            c.moving_centroid[1],
+            c.hand_motion[0],
+            c.hand_motion[1]
         );
     }
     s
@@ -641,6 +756,7 @@ mod tests {
             set: vec!["slip_threshold_px = 6.0".into()],
             transport_from: Some(CLIP_TRANSPORT_FROM as u64),
             collision: false,
+            hand_motion: None,
             glob: None,
             from: 0,
             to: None,
@@ -720,6 +836,71 @@ mod tests {
             })
             .count();
         assert!(overlays >= 4, "{overlays} overlays");
+    }
+
+    #[test]
+    fn a_known_hand_motion_orients_the_area_and_a_file_that_misses_a_frame_is_refused() {
+        let still = vec![grasp_clip()[12]; 8];
+        let frames = folder_of(&still);
+        let rows = |out: &std::path::Path| -> Vec<Vec<String>> {
+            let csv = std::fs::read_to_string(out.join("collisions.csv")).unwrap();
+            let mut lines = csv.lines();
+            let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+            assert_eq!(
+                header,
+                super::COLLISION_COLUMNS.split(',').collect::<Vec<_>>()
+            );
+            lines
+                .map(|l| l.split(',').map(str::to_string).collect())
+                .collect()
+        };
+        let col = |name: &str| {
+            super::COLLISION_COLUMNS
+                .split(',')
+                .position(|c| c == name)
+                .unwrap()
+        };
+        // From the segmentation: the hand stands still, so the area lies straight below it.
+        let seg = tempfile::tempdir().unwrap();
+        let mut a = args(frames.path(), seg.path());
+        a.transport_from = None;
+        a.collision = true;
+        a.overlay_every = 1;
+        run(&a).unwrap();
+        let by_seg = rows(seg.path());
+        assert_eq!(by_seg[0][col("motion_u")], "0");
+        assert_eq!(by_seg[0][col("motion_v")], "1");
+        assert!(seg.path().join("collision-000002.png").is_file());
+        // The robot says the hand moves 5 px right a frame: 10 px between checks, and the area
+        // moves right of the hand by ahead_factor × the object's size.
+        let motion = tempfile::NamedTempFile::new().unwrap();
+        let mut text = String::from("frame,du_px,dv_px\n");
+        for k in 0..8 {
+            text.push_str(&format!("{k}, 5.0, 0.0\n"));
+        }
+        std::fs::write(motion.path(), &text).unwrap();
+        let known = tempfile::tempdir().unwrap();
+        a.out = known.path().to_path_buf();
+        a.hand_motion = Some(motion.path().to_path_buf());
+        run(&a).unwrap();
+        let by_known = rows(known.path());
+        assert_eq!(by_known.len(), by_seg.len());
+        for (s, k) in by_seg.iter().zip(&by_known) {
+            assert_eq!(k[col("motion_u")], "10");
+            assert_eq!(k[col("motion_v")], "0");
+            let x = |r: &Vec<String>| r[col("area_x")].parse::<i32>().unwrap();
+            let y = |r: &Vec<String>| r[col("area_y")].parse::<i32>().unwrap();
+            assert!(x(k) > x(s) && y(k) < y(s), "seg {s:?} known {k:?}");
+        }
+        // A file without a row for frame 5 is refused when frame 5 is read, by name.
+        let short = text.replace("5, 5.0, 0.0\n", "");
+        std::fs::write(motion.path(), short).unwrap();
+        let e = run(&a).unwrap_err().to_string();
+        assert!(e.contains("no row for frame 5"), "{e}");
+        // A row that is not three numbers is refused with its line.
+        std::fs::write(motion.path(), "frame,du_px,dv_px\n0,1,2\n1,left,2\n").unwrap();
+        let e = format!("{:#}", run(&a).unwrap_err());
+        assert!(e.contains(":3:") && e.contains("frame,du_px,dv_px"), "{e}");
     }
 
     fn clip_folder() -> tempfile::TempDir {

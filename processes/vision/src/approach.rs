@@ -8,8 +8,10 @@
 //! - the fingertips are the lowest hand pixels left and right of the split column of
 //!   [`Vision`]'s finger centroids (the object's centroid column, else the hand's): the hand
 //!   comes down onto the object, so its fingertips are its lowest points in the image;
-//! - the hand's image motion is the displacement of the hand centroid since the last check
-//!   (straight down while it is below half a pixel: the approach's direction);
+//! - the hand's image motion is the displacement of the hand centroid since the last check, or,
+//!   where the robot knows it, the hand's own motion projected into the image and summed over
+//!   the frames since the last check ([`ApproachWatch::step_with_motion`]); straight down while
+//!   it is below half a pixel (the approach's direction);
 //! - the object's size is the larger side of its bounding box, or
 //!   [`ApproachWatch::DEFAULT_OBJECT_PX`] while no object region is seen.
 
@@ -31,7 +33,10 @@ pub struct ApproachWatch {
     frames: u32,
     in_approach: bool,
     last_hand: Option<Uv>,
+    /// The known hand motion summed since the last check, when it is given.
+    known_motion: Option<Uv>,
     last: Option<Check>,
+    last_view: Option<HandView>,
     checks: u64,
 }
 
@@ -55,7 +60,9 @@ impl ApproachWatch {
             frames: 0,
             in_approach: false,
             last_hand: None,
+            known_motion: None,
             last: None,
+            last_view: None,
             checks: 0,
         })
     }
@@ -70,6 +77,16 @@ impl ApproachWatch {
         self.checks
     }
 
+    /// The hand as the last check placed it (fingertips, motion, the object's size).
+    pub fn last_view(&self) -> Option<&HandView> {
+        self.last_view.as_ref()
+    }
+
+    /// The detector (its clustering and sample positions, for overlays).
+    pub fn detector(&self) -> &CollisionDetector {
+        &self.detector
+    }
+
     /// One frame that `vision` has just stepped on, with the `indexes` it published for it, in
     /// `phase`. Returns the `Collision` event (index = the colliding finger, stamped with the
     /// frame's capture time and sequence like the indexes) when one is detected.
@@ -80,11 +97,25 @@ impl ApproachWatch {
         indexes: &VisionIndexes,
         phase: Phase,
     ) -> Result<Option<VisionEvent>, VisionError> {
+        self.step_with_motion(frame, vision, indexes, phase, None)
+    }
+
+    /// [`ApproachWatch::step`] with the hand's known image motion since the previous frame
+    /// (pixels, from the robot's kinematics and the camera's calibration) instead of its
+    /// segmented centroid's: it is summed over the frames between checks and orients the area
+    /// ahead of the hand. `None` for a frame: the segmentation's motion, as without it.
+    pub fn step_with_motion(
+        &mut self,
+        frame: &(impl MatTraitConst + core::ToInputArray),
+        vision: &Vision,
+        indexes: &VisionIndexes,
+        phase: Phase,
+        hand_motion: Option<Uv>,
+    ) -> Result<Option<VisionEvent>, VisionError> {
         if phase != Phase::Approach {
             if self.in_approach {
                 self.in_approach = false;
-                self.detector.reset();
-                self.last_hand = None;
+                self.forget();
             }
             return Ok(None);
         }
@@ -92,8 +123,11 @@ impl ApproachWatch {
             // A new approach (or the approach after a correction's retreat): no reference yet.
             self.in_approach = true;
             self.frames = 0;
-            self.detector.reset();
-            self.last_hand = None;
+            self.forget();
+        }
+        if let Some(d) = hand_motion {
+            let sum = self.known_motion.unwrap_or_default();
+            self.known_motion = Some(Uv::new(sum.u + d.u, sum.v + d.v));
         }
         self.frames += 1;
         if !(self.frames - 1).is_multiple_of(self.every) {
@@ -102,13 +136,17 @@ impl ApproachWatch {
         let m = *vision.measurements();
         if !m.hand_found {
             // Nothing to place the area ahead of the hand with: the next check starts afresh.
-            self.detector.reset();
-            self.last_hand = None;
+            self.forget();
             return Ok(None);
         }
-        let view = hand_view(vision.hand_mask(), &m, self.last_hand)?;
+        let known = self
+            .known_motion
+            .take()
+            .filter(|_| self.last_hand.is_some());
+        let view = hand_view(vision.hand_mask(), &m, self.last_hand, known)?;
         let check = self.detector.check(frame, vision.hand_mask(), &view)?;
         self.last_hand = Some(m.hand);
+        self.last_view = Some(view);
         if check.compared {
             self.checks += 1;
         }
@@ -124,11 +162,23 @@ impl ApproachWatch {
     }
 }
 
-/// The hand as the detector needs it, from the segmentation of one frame (module docs).
+impl ApproachWatch {
+    /// No reference frame, no last hand position, no summed motion.
+    fn forget(&mut self) {
+        self.detector.reset();
+        self.last_hand = None;
+        self.known_motion = None;
+    }
+}
+
+/// The hand as the detector needs it, from the segmentation of one frame (module docs), moving
+/// by `known_motion` when the robot gives it, else by its centroid's displacement since
+/// `last_hand`.
 pub fn hand_view(
     hand_mask: &Mat,
     m: &Measurements,
     last_hand: Option<Uv>,
+    known_motion: Option<Uv>,
 ) -> Result<HandView, VisionError> {
     let (rows, cols) = (hand_mask.rows(), hand_mask.cols());
     let split_u = if m.object_found { m.object.u } else { m.hand.u };
@@ -145,10 +195,13 @@ pub fn hand_view(
         Ok(Uv::new(fallback.u, (b.y + b.height - 1) as f32))
     };
     let tips = [lowest(0, split, m.left)?, lowest(split, cols, m.right)?];
-    let motion = match last_hand {
-        Some(h) if (m.hand.u - h.u).hypot(m.hand.v - h.v) >= 0.5 => {
-            Uv::new(m.hand.u - h.u, m.hand.v - h.v)
-        }
+    let moved = match (known_motion, last_hand) {
+        (Some(d), _) => Some(d),
+        (None, Some(h)) => Some(Uv::new(m.hand.u - h.u, m.hand.v - h.v)),
+        (None, None) => None,
+    };
+    let motion = match moved {
+        Some(d) if d.u.hypot(d.v) >= 0.5 => d,
         _ => Uv::new(0.0, 1.0),
     };
     let object_size_px = if m.object_found {
@@ -199,7 +252,7 @@ mod tests {
 
     #[test]
     fn fingertips_are_the_lowest_hand_pixels_each_side_of_the_split() {
-        let v = hand_view(&mask(), &measured(Some(Uv::new(155.0, 190.0))), None).unwrap();
+        let v = hand_view(&mask(), &measured(Some(Uv::new(155.0, 190.0))), None, None).unwrap();
         assert_eq!(v.fingertips[0], Uv::new(104.5, 150.0));
         assert_eq!(v.fingertips[1], Uv::new(204.5, 170.0));
         assert_eq!(v.hand, Uv::new(154.5, 160.0));
@@ -210,15 +263,22 @@ mod tests {
 
     #[test]
     fn motion_is_the_hand_centroid_displacement_and_no_object_uses_the_default_size() {
-        let v = hand_view(&mask(), &measured(None), Some(Uv::new(150.5, 82.0))).unwrap();
+        let v = hand_view(&mask(), &measured(None), Some(Uv::new(150.5, 82.0)), None).unwrap();
         assert_eq!(v.motion, Uv::new(4.0, 3.0));
         assert_eq!(v.object_size_px, ApproachWatch::DEFAULT_OBJECT_PX);
         // Split at the hand's own column (154.5): the same two fingers.
         assert_eq!(v.fingertips[0].v, 150.0);
         assert_eq!(v.fingertips[1].v, 170.0);
         // Below half a pixel the hand counts as still: the approach's direction.
-        let still = hand_view(&mask(), &measured(None), Some(Uv::new(154.3, 85.1))).unwrap();
+        let still = hand_view(&mask(), &measured(None), Some(Uv::new(154.3, 85.1)), None).unwrap();
         assert_eq!(still.motion, Uv::new(0.0, 1.0));
+        // A known motion wins over the centroid's, and below half a pixel it counts as still.
+        let known = Some(Uv::new(-6.0, 0.5));
+        let v = hand_view(&mask(), &measured(None), Some(Uv::new(150.5, 82.0)), known).unwrap();
+        assert_eq!(v.motion, Uv::new(-6.0, 0.5));
+        let tiny = Some(Uv::new(0.2, 0.2));
+        let v = hand_view(&mask(), &measured(None), Some(Uv::new(150.5, 82.0)), tiny).unwrap();
+        assert_eq!(v.motion, Uv::new(0.0, 1.0));
     }
 
     #[test]

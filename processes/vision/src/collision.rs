@@ -19,9 +19,10 @@
 //!    motion (§III-C);
 //! 6. for each cluster i, n_i pixels in the image and a_i inside that area: a collision when
 //!    a_i / n_i > [`CollisionParams::ratio`] (0.5 in the paper) for a cluster that is not the
-//!    dominant one, has at least [`CollisionParams::min_cluster_px`] samples and moves at least
-//!    [`CollisionParams::min_relative_flow_px`] relative to the scene (the last two are deftgrip's
-//!    guards against flow noise; the paper gives none);
+//!    dominant one, has at least [`CollisionParams::min_cluster_px`] samples and
+//!    [`CollisionParams::min_cluster_share`] of an object-sized square's, and moves at least
+//!    [`CollisionParams::min_relative_flow_px`] relative to the scene (deftgrip's guards against
+//!    flow noise; the paper gives none, and with the share 0 and the count 1 none is applied);
 //! 7. the colliding finger is the fingertip nearest the in-area centroid of that cluster (§IV-A).
 
 use opencv::core::{self, Mat, Point, Rect, Scalar, Size, Vec2f};
@@ -57,6 +58,12 @@ pub struct CollisionParams {
     pub ratio: f32,
     /// Fewest samples of a colliding cluster.
     pub min_cluster_px: u32,
+    /// Fewest samples of a moving (and so of a colliding) cluster as a share of the samples a
+    /// square of the object's size holds. On real video, compression and sensor noise give
+    /// small clusters that move 1.5–4 px against a still scene (10–44 samples on `box.mp4`,
+    /// where the carried box gives 224–769); a share of that square sets the bar by the object
+    /// instead of by a count. 0 = [`CollisionParams::min_cluster_px`] alone.
+    pub min_cluster_share: f32,
     /// Smallest flow of a colliding cluster relative to the dominant flow, pixels per check.
     pub min_relative_flow_px: f32,
     /// Compensate an affine flow field of the scene (pan, roll, zoom of a moving camera), not
@@ -84,6 +91,7 @@ impl Default for CollisionParams {
             ahead_factor: 0.5,
             ratio: 0.5,
             min_cluster_px: 8,
+            min_cluster_share: 0.1,
             min_relative_flow_px: 1.5,
             affine_compensation: true,
             xmeans: XMeansParams::default(),
@@ -126,6 +134,9 @@ impl CollisionParams {
         }
         if !(self.ahead_factor >= 0.0 && self.ahead_factor.is_finite()) {
             return bad("ahead_factor", "must be 0 or more");
+        }
+        if !(0.0..=1.0).contains(&self.min_cluster_share) {
+            return bad("min_cluster_share", "must be 0 to 1");
         }
         if !(self.min_relative_flow_px >= 0.0 && self.min_texture >= 0.0) {
             return bad("min_relative_flow_px", "must be 0 or more");
@@ -174,6 +185,23 @@ pub struct Collision {
     pub centroid: Uv,
 }
 
+/// The largest cluster that moves against the scene, wherever it is: not the dominant one, at
+/// least [`CollisionParams::min_cluster_px`] samples, at least
+/// [`CollisionParams::min_relative_flow_px`] from the dominant flow. A collision is such a
+/// cluster with more than [`CollisionParams::ratio`] of its samples ahead of the hand; this is
+/// the same cluster before that last test, so a clip shows what moved even away from the hand.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Moving {
+    /// The cluster's label in [`CollisionDetector::clustering`].
+    pub label: u32,
+    /// Its samples.
+    pub samples: u32,
+    /// Its mean flow relative to the dominant flow, pixels per check.
+    pub flow: Uv,
+    /// The centroid of its samples, full-resolution pixels.
+    pub centroid: Uv,
+}
+
 /// What one check found.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct Check {
@@ -181,6 +209,8 @@ pub struct Check {
     pub compared: bool,
     /// The collision, if any.
     pub collision: Option<Collision>,
+    /// The largest cluster moving against the scene, if any (collision or not).
+    pub moving: Option<Moving>,
     /// Number of x-means clusters.
     pub clusters: u32,
     /// Samples clustered.
@@ -219,6 +249,7 @@ pub struct CollisionDetector {
     inside: Vec<u32>,
     total: Vec<u32>,
     in_sum: Vec<[f64; 2]>,
+    all_sum: Vec<[f64; 2]>,
 }
 
 impl CollisionDetector {
@@ -262,6 +293,7 @@ impl CollisionDetector {
             inside: Vec::with_capacity(64),
             total: Vec::with_capacity(64),
             in_sum: Vec::with_capacity(64),
+            all_sum: Vec::with_capacity(64),
         })
     }
 
@@ -446,10 +478,14 @@ impl CollisionDetector {
         self.total.resize(k, 0);
         self.in_sum.clear();
         self.in_sum.resize(k, [0.0; 2]);
+        self.all_sum.clear();
+        self.all_sum.resize(k, [0.0; 2]);
         for (pos, &l) in self.positions.iter().zip(self.xmeans.labels()) {
             let j = usize::from(l);
             self.total[j] += 1;
             let (x, y) = (f32::from(pos[0]) + 0.5, f32::from(pos[1]) + 0.5);
+            self.all_sum[j][0] += f64::from(x * s);
+            self.all_sum[j][1] += f64::from(y * s);
             if x >= ax0 && x < ax1 && y >= ay0 && y < ay1 {
                 self.inside[j] += 1;
                 self.in_sum[j][0] += f64::from(x * s);
@@ -457,14 +493,36 @@ impl CollisionDetector {
             }
         }
         let dominant = (0..k).max_by_key(|&j| self.total[j]).unwrap_or(0);
+        // Samples a square of the object's size holds on the sampling grid.
+        let grid = size / (s * self.p.sample_step as f32);
+        let fewest = self
+            .p
+            .min_cluster_px
+            .max(1)
+            .max((self.p.min_cluster_share * grid * grid).ceil() as u32);
         let mut best: Option<Collision> = None;
+        let mut moving: Option<Moving> = None;
         for j in 0..k {
             let (a, n) = (self.inside[j], self.total[j]);
-            if j == dominant || n < self.p.min_cluster_px.max(1) || a == 0 {
+            if j == dominant || n < fewest {
                 continue;
             }
             let c = self.xmeans.centers()[j];
             if (c[0] * c[0] + c[1] * c[1]).sqrt() < self.p.min_relative_flow_px {
+                continue;
+            }
+            if moving.is_none_or(|m| m.samples < n) {
+                moving = Some(Moving {
+                    label: j as u32,
+                    samples: n,
+                    flow: Uv::new(c[0], c[1]),
+                    centroid: Uv::new(
+                        (self.all_sum[j][0] / f64::from(n)) as f32,
+                        (self.all_sum[j][1] / f64::from(n)) as f32,
+                    ),
+                });
+            }
+            if a == 0 {
                 continue;
             }
             let ratio = a as f32 / n as f32;
@@ -494,6 +552,7 @@ impl CollisionDetector {
             });
         }
         out.collision = best;
+        out.moving = moving;
         out.cluster_us = t1.elapsed().as_micros() as u32;
         Ok(out)
     }
@@ -726,6 +785,7 @@ mod tests {
         d.check(&frame((0, 0), (150, 120)), &none, &v).unwrap();
         let still = d.check(&frame((0, 0), (150, 120)), &none, &v).unwrap();
         assert!(still.collision.is_none(), "{still:?}");
+        assert!(still.moving.is_none(), "nothing moves: {still:?}");
         // The patch moves, but the hand is elsewhere: the cluster lies outside the area.
         let mut d = detector();
         let far = view((60.0, 40.0));
@@ -735,6 +795,19 @@ mod tests {
         assert!(
             c.clusters >= 2,
             "the moving patch is still its own cluster: {c:?}"
+        );
+        // ... and it is reported as the moving cluster: about 4 px right, centred on the
+        // patch (x 154..194, y 121..161 at full resolution).
+        let m = c
+            .moving
+            .expect("the moving patch is reported away from the hand too");
+        assert!(
+            (m.flow.u - 4.0).abs() < 1.5 && m.flow.v.abs() < 1.5,
+            "{m:?}"
+        );
+        assert!(
+            (m.centroid.u - 174.0).abs() < 8.0 && (m.centroid.v - 141.0).abs() < 8.0,
+            "{m:?}"
         );
     }
 
