@@ -174,13 +174,15 @@ pub struct VisionParams {
     pub object_hsv: HsvRanges,
     /// Regions smaller than this are noise and ignored, pixels.
     pub min_region_px: u32,
-    /// Side of the square kernel of a morphological opening of each thresholded mask, pixels:
-    /// it removes specks, lines and spurs narrower than the kernel before the contours are
-    /// found. 0 (or 1) = none, paper 000's masks as thresholded (§III-C filters by size only).
+    /// Side of the square kernel of the morphological opening of each thresholded mask (after
+    /// its closing), pixels: it removes specks, streaks and spurs narrower than the kernel
+    /// before the contours are found. 0 (or 1) = none; both 0 is paper 000's masks as
+    /// thresholded (§III-C filters regions by size only).
     pub mask_open_px: u32,
-    /// Side of the elliptical kernel of the closing that follows the opening: it bridges gaps and notches
-    /// narrower than the kernel, so a rim or a highlight that splits an object's region for a
-    /// frame does not make its bounding box (eq. 8) flicker. 0 (or 1) = none.
+    /// Side of the elliptical kernel of the closing that comes first: it bridges gaps and pores
+    /// narrower than the kernel (never across the other region's colour), so a rim or a
+    /// highlight that splits an object's region for a frame does not make its bounding box
+    /// (eq. 8) flicker. 0 (or 1) = none.
     pub mask_close_px: u32,
     /// Contour lines are drawn 1 px wide and then dilated by this radius before they are
     /// intersected (§III-C): regions of different colour never share a pixel, so their outlines

@@ -132,9 +132,7 @@ pub struct Vision {
     prev_gray: Mat,
     have_prev_gray: bool,
     kernel: Mat,
-    /// Kernels of the masks' opening and closing (`mask_open_px`, `mask_close_px`), if any.
-    open_kernel: Option<Mat>,
-    close_kernel: Option<Mat>,
+    clean_up: CleanUp,
     contours: Vector<Vector<Point>>,
     hand_contours: Vector<Vector<Point>>,
     object_contours: Vector<Vector<Point>>,
@@ -228,21 +226,68 @@ fn clean_up_kernel(shape: i32, side: u32) -> Result<Option<Mat>, VisionError> {
     )?))
 }
 
-/// The opening, then the closing, of `mask` (`tmp` is scratch of the same size): specks and
-/// spurs narrower than the opening's kernel go, gaps narrower than the closing's are bridged.
-fn clean_up(
-    mask: &mut Mat,
-    tmp: &mut Mat,
-    open: Option<&Mat>,
-    close: Option<&Mat>,
-) -> Result<(), VisionError> {
-    for (op, kernel) in [(imgproc::MORPH_OPEN, open), (imgproc::MORPH_CLOSE, close)] {
-        if let Some(k) = kernel {
-            imgproc::morphology_ex_def(mask, tmp, op, k)?;
-            std::mem::swap(mask, tmp);
-        }
+/// The masks' clean-up (`mask_open_px`, `mask_close_px`) with its buffers.
+///
+/// Each region's mask is first closed with an ellipse, never onto a pixel of the other region's
+/// colour, then opened with a square:
+///
+/// - the closing bridges gaps and pores narrower than the ellipse (a rim, a highlight, the
+///   pixel noise of a pale food near its saturation threshold), but not across the other
+///   colour, so the notch a finger in front of the object cuts into it stays a notch (IfG4,
+///   eq. 6, counts the pixels it hides);
+/// - the opening then removes specks, streaks and spurs narrower than the square. Closing
+///   first matters: opened first, a porous region (a pale egg at S ≈ 35) loses a different
+///   part every frame, and its centroid's jitter reads as the object rising (IfG2, eq. 4).
+#[derive(Debug)]
+struct CleanUp {
+    open: Option<Mat>,
+    close: Option<Mat>,
+    hand_raw: Mat,
+    object_raw: Mat,
+    tmp: Mat,
+}
+
+impl CleanUp {
+    fn new(open_px: u32, close_px: u32) -> Result<CleanUp, VisionError> {
+        Ok(CleanUp {
+            // A square opening leaves every region made of whole squares (a finger, a box)
+            // exactly as thresholded; an elliptical closing bridges gaps without squaring off
+            // a round food's outline.
+            open: clean_up_kernel(imgproc::MORPH_RECT, open_px)?,
+            close: clean_up_kernel(imgproc::MORPH_ELLIPSE, close_px)?,
+            hand_raw: Mat::default(),
+            object_raw: Mat::default(),
+            tmp: Mat::default(),
+        })
     }
-    Ok(())
+
+    /// Cleans both thresholded masks in place.
+    fn apply(&mut self, hand: &mut Mat, object: &mut Mat) -> Result<(), VisionError> {
+        if self.open.is_none() && self.close.is_none() {
+            return Ok(());
+        }
+        hand.copy_to(&mut self.hand_raw)?;
+        object.copy_to(&mut self.object_raw)?;
+        let CleanUp {
+            open,
+            close,
+            hand_raw,
+            object_raw,
+            tmp,
+        } = self;
+        for (mask, other) in [(hand, &*object_raw), (object, &*hand_raw)] {
+            if let Some(k) = close.as_ref() {
+                imgproc::morphology_ex_def(mask, tmp, imgproc::MORPH_CLOSE, k)?;
+                std::mem::swap(mask, tmp);
+                mask.set_to(&Scalar::all(0.0), other)?;
+            }
+            if let Some(k) = open.as_ref() {
+                imgproc::morphology_ex_def(mask, tmp, imgproc::MORPH_OPEN, k)?;
+                std::mem::swap(mask, tmp);
+            }
+        }
+        Ok(())
+    }
 }
 
 /// Centroid of the first moments, or `None` for an empty region.
@@ -286,11 +331,7 @@ impl Vision {
                 imgproc::MORPH_RECT,
                 Size::new(2 * r + 1, 2 * r + 1),
             )?,
-            // A square opening leaves every region made of whole squares (a finger, a box)
-            // exactly as thresholded; an elliptical closing bridges gaps without squaring off
-            // a round food's outline.
-            open_kernel: clean_up_kernel(imgproc::MORPH_RECT, params.mask_open_px)?,
-            close_kernel: clean_up_kernel(imgproc::MORPH_ELLIPSE, params.mask_close_px)?,
+            clean_up: CleanUp::new(params.mask_open_px, params.mask_close_px)?,
             contours: Vector::new(),
             hand_contours: Vector::new(),
             object_contours: Vector::new(),
@@ -416,14 +457,8 @@ impl Vision {
             &mut self.range_tmp,
             &mut self.wrap_tmp,
         )?;
-        for raw in [&mut self.hand_raw, &mut self.object_raw] {
-            clean_up(
-                raw,
-                &mut self.range_tmp,
-                self.open_kernel.as_ref(),
-                self.close_kernel.as_ref(),
-            )?;
-        }
+        self.clean_up
+            .apply(&mut self.hand_raw, &mut self.object_raw)?;
         self.stage_ns[stage::THRESHOLD] = elapsed_ns(t);
 
         let t = Instant::now();

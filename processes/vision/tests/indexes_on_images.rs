@@ -162,13 +162,9 @@ fn ifg3_is_the_u_motion_of_the_tracked_contour_points() {
 
 #[test]
 fn a_known_covered_hand_area_gives_ifg4() {
-    // The masks as thresholded (paper 000): the default closing rounds the notch the object
-    // cuts into the finger by 4 px, which eq. (6) would then count.
-    let mut rig = Rig::new(&VisionParams {
-        mask_open_px: 0,
-        mask_close_px: 0,
-        ..VisionParams::default()
-    });
+    // With the default clean-up: the hand's closing must not fill the notch the object cuts
+    // into the finger, or eq. (6) would miss the pixels it covers.
+    let mut rig = Rig::new(&VisionParams::default());
     let out = rig.step(&touching(), Phase::Close);
     assert_eq!(kinds(&out), [(VisionEventKind::Contact, 0)]);
     // H(0) = 2 fingers × 40 × 120 = 9600 px, latched at contact.
@@ -470,7 +466,8 @@ fn without_clean_up() -> VisionParams {
 fn the_opening_removes_a_one_pixel_spur_that_would_stretch_the_bounding_box() {
     // A 1 px wide streak of the object's colour (a reflection along an edge) 30 px long,
     // standing on the object's top edge: as thresholded it joins the object's region and its
-    // bounding box grows by 30 px; opened with the default 3 px square, it is gone.
+    // bounding box grows by 30 px. Cleaned, the streak is gone; the closing that comes first
+    // rounds the corners at its foot into a 1 px bump, which is all that is left of it.
     let scene = touching();
     let mut pixels = scene.to_vec();
     paint(
@@ -484,8 +481,19 @@ fn the_opening_removes_a_one_pixel_spur_that_would_stretch_the_bounding_box() {
         "the spur joins the region as thresholded: {raw:?}"
     );
     let (area, cleaned) = object_of(&pixels, &VisionParams::default());
-    assert_eq!(cleaned, [290.0, 180.0, 60.0, 80.0]);
-    assert_eq!(area, 60 * 80, "a rectangle is left exactly as it was");
+    assert_eq!([cleaned[0], cleaned[2]], [290.0, 60.0], "{cleaned:?}");
+    assert!(
+        (179.0..=180.0).contains(&cleaned[1]) && cleaned[1] + cleaned[3] == 260.0,
+        "at most a 1 px bump is left of the spur: {cleaned:?}"
+    );
+    assert!(
+        (60 * 80..=60 * 80 + 6).contains(&area),
+        "the object keeps its area and at most the bump: {area}"
+    );
+    // Without the spur a rectangle is left exactly as it was.
+    let (area, plain) = object_of(&scene.to_vec(), &VisionParams::default());
+    assert_eq!(plain, [290.0, 180.0, 60.0, 80.0]);
+    assert_eq!(area, 60 * 80);
 }
 
 #[test]
