@@ -112,9 +112,91 @@ pub struct OfflineArgs {
     /// frame,du_px,dv_px (see below), instead of the segmented hand's.
     #[arg(long, requires = "collision", value_name = "CSV")]
     pub hand_motion: Option<PathBuf>,
+    /// With --collision: frame ranges labelled by hand (a TOML file of `[[still]]` and
+    /// `[[carrying]]` tables with `from`, `to` and `what`); the run ends with what the watch
+    /// found in each.
+    #[arg(long, requires = "collision", value_name = "TOML")]
+    pub labels: Option<PathBuf>,
     /// Write an overlay for every n-th frame (and for every frame with an event); 0 = none.
     #[arg(long, default_value_t = 10)]
     pub overlay_every: u32,
+}
+
+/// A labelled frame range of a `--labels` file.
+#[derive(Debug, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct LabelledRange {
+    from: u64,
+    to: u64,
+    #[serde(default)]
+    what: String,
+}
+
+/// A `--labels` file: frames where all is still, frames where the hand carries the object. A
+/// `[colours]` table (the test clips' files carry one) is allowed and not read.
+#[derive(Debug, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Labels {
+    #[serde(default)]
+    still: Vec<LabelledRange>,
+    #[serde(default)]
+    carrying: Vec<LabelledRange>,
+    #[serde(default, rename = "colours")]
+    _colours: Option<toml::Value>,
+}
+
+impl Labels {
+    fn read(path: &Path) -> anyhow::Result<Labels> {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("cannot read the labels {}", path.display()))?;
+        let labels: Labels = toml::from_str(&text).map_err(|e| {
+            anyhow::anyhow!(
+                "{}: {e}expected [[still]] and [[carrying]] tables with from, to (frames) and what",
+                path.display()
+            )
+        })?;
+        for r in labels.still.iter().chain(&labels.carrying) {
+            if r.from > r.to {
+                bail!(
+                    "{}: the range {}–{} ends before it starts",
+                    path.display(),
+                    r.from,
+                    r.to
+                );
+            }
+        }
+        if labels.still.is_empty() && labels.carrying.is_empty() {
+            bail!("{}: no [[still]] or [[carrying]] range", path.display());
+        }
+        Ok(labels)
+    }
+
+    /// One line per range: its checks, those with a moving cluster and with a collision.
+    fn summary(&self, checks: &[CheckRecord]) -> Vec<String> {
+        let mut out = Vec::new();
+        for (kind, ranges) in [("still", &self.still), ("carrying", &self.carrying)] {
+            for r in ranges {
+                let inside: Vec<&CheckRecord> = checks
+                    .iter()
+                    .filter(|c| (r.from..=r.to).contains(&c.frame))
+                    .collect();
+                let moving = inside.iter().filter(|c| c.moving_samples > 0).count();
+                let hits = inside.iter().filter(|c| c.finger.is_some()).count();
+                out.push(format!(
+                    "    {kind:<8} {:>5}–{:<5} {:>4} checks: moving cluster in {moving}, collision in {hits}{}",
+                    r.from,
+                    r.to,
+                    inside.len(),
+                    if r.what.is_empty() {
+                        String::new()
+                    } else {
+                        format!(" ({})", r.what)
+                    }
+                ));
+            }
+        }
+        out
+    }
 }
 
 /// One row of a `--hand-motion` file.
@@ -383,6 +465,7 @@ pub fn run(args: &OfflineArgs) -> anyhow::Result<()> {
         .as_deref()
         .map(HandMotion::read)
         .transpose()?;
+    let labels = args.labels.as_deref().map(Labels::read).transpose()?;
     let mut timing = Timing::default();
     while args.max_frames.is_none_or(|m| k < m) && args.to.is_none_or(|t| read <= t) {
         let captured = match source.capture(&mut pixels, stride)? {
@@ -499,6 +582,12 @@ pub fn run(args: &OfflineArgs) -> anyhow::Result<()> {
             "  collision watch: {} checks, {hits} with a collision (collisions.csv)",
             checks.len()
         );
+        if let (Some(l), Some(path)) = (&labels, &args.labels) {
+            println!("  labelled ranges ({}):", path.display());
+            for line in l.summary(&checks) {
+                println!("{line}");
+            }
+        }
     }
     let report = Report {
         input: args.input.display().to_string(),
@@ -757,6 +846,7 @@ mod tests {
             transport_from: Some(CLIP_TRANSPORT_FROM as u64),
             collision: false,
             hand_motion: None,
+            labels: None,
             glob: None,
             from: 0,
             to: None,
@@ -901,6 +991,52 @@ mod tests {
         std::fs::write(motion.path(), "frame,du_px,dv_px\n0,1,2\n1,left,2\n").unwrap();
         let e = format!("{:#}", run(&a).unwrap_err());
         assert!(e.contains(":3:") && e.contains("frame,du_px,dv_px"), "{e}");
+    }
+
+    #[test]
+    fn labelled_ranges_are_read_and_summarised_and_a_bad_file_says_what_is_expected() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("labels.toml");
+        std::fs::write(
+            &path,
+            "[colours]\nhand_hsv = []\n[[still]]\nfrom = 0\nto = 3\nwhat = \"held\"\n\
+             [[carrying]]\nfrom = 4\nto = 9\n",
+        )
+        .unwrap();
+        let labels = super::Labels::read(&path).unwrap();
+        let check = |frame: u64, moving: u32, finger: Option<u32>| super::CheckRecord {
+            moving_samples: moving,
+            finger,
+            ..super::CheckRecord::new(frame, &Default::default(), Default::default())
+        };
+        let checks = [
+            check(0, 0, None),
+            check(2, 0, None),
+            check(4, 300, None),
+            check(6, 250, Some(1)),
+            check(8, 0, None),
+            check(12, 400, None),
+        ];
+        let lines = labels.summary(&checks);
+        assert_eq!(lines.len(), 2, "{lines:?}");
+        assert!(
+            lines[0].contains("still")
+                && lines[0].contains("2 checks: moving cluster in 0, collision in 0 (held)"),
+            "{}",
+            lines[0]
+        );
+        assert!(
+            lines[1].contains("carrying")
+                && lines[1].contains("3 checks: moving cluster in 2, collision in 1"),
+            "{}",
+            lines[1]
+        );
+        std::fs::write(&path, "[[stil]]\nfrom = 0\nto = 3\n").unwrap();
+        let e = super::Labels::read(&path).unwrap_err().to_string();
+        assert!(e.contains("stil") && e.contains("[[carrying]]"), "{e}");
+        std::fs::write(&path, "[[still]]\nfrom = 5\nto = 3\n").unwrap();
+        let e = super::Labels::read(&path).unwrap_err().to_string();
+        assert!(e.contains("ends before it starts"), "{e}");
     }
 
     fn clip_folder() -> tempfile::TempDir {
