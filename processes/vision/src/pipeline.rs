@@ -228,9 +228,12 @@ fn clean_up_kernel(shape: i32, side: u32) -> Result<Option<Mat>, VisionError> {
 
 /// The masks' clean-up (`mask_open_px`, `mask_close_px`) with its buffers.
 ///
-/// Each region's mask is first closed with an ellipse, never onto a pixel of the other region's
-/// colour, then opened with a square:
+/// Each region's mask loses its specks (regions under `min_region_px`), is closed with an
+/// ellipse, never onto a pixel of the other region's colour, then opened with a square:
 ///
+/// - the specks go first so that the closing cannot join them into a region: a skin-coloured
+///   hand's range catches the shaded folds of a beige table in flecks, which closed together
+///   would become part of the hand;
 /// - the closing bridges gaps and pores narrower than the ellipse (a rim, a highlight, the
 ///   pixel noise of a pale food near its saturation threshold), but not across the other
 ///   colour, so the notch a finger in front of the object cuts into it stays a notch (IfG4,
@@ -242,14 +245,19 @@ fn clean_up_kernel(shape: i32, side: u32) -> Result<Option<Mat>, VisionError> {
 struct CleanUp {
     open: Option<Mat>,
     close: Option<Mat>,
+    /// Regions smaller than this are dropped before the closing (`min_region_px`).
+    min_area: f64,
     hand_raw: Mat,
     object_raw: Mat,
     tmp: Mat,
+    contours: Vector<Vector<Point>>,
 }
 
 impl CleanUp {
-    fn new(open_px: u32, close_px: u32) -> Result<CleanUp, VisionError> {
+    fn new(open_px: u32, close_px: u32, min_region_px: u32) -> Result<CleanUp, VisionError> {
         Ok(CleanUp {
+            min_area: f64::from(min_region_px),
+            contours: Vector::new(),
             // A square opening leaves every region made of whole squares (a finger, a box)
             // exactly as thresholded; an elliptical closing bridges gaps without squaring off
             // a round food's outline.
@@ -271,12 +279,36 @@ impl CleanUp {
         let CleanUp {
             open,
             close,
+            min_area,
             hand_raw,
             object_raw,
             tmp,
+            contours,
         } = self;
         for (mask, other) in [(hand, &*object_raw), (object, &*hand_raw)] {
             if let Some(k) = close.as_ref() {
+                // Specks first, so that the closing cannot join them into a region.
+                imgproc::find_contours_def(
+                    mask,
+                    contours,
+                    imgproc::RETR_EXTERNAL,
+                    imgproc::CHAIN_APPROX_SIMPLE,
+                )?;
+                for (i, c) in contours.iter().enumerate() {
+                    if imgproc::contour_area_def(&c)? < *min_area {
+                        imgproc::draw_contours(
+                            mask,
+                            &*contours,
+                            i as i32,
+                            Scalar::all(0.0),
+                            imgproc::FILLED,
+                            imgproc::LINE_8,
+                            &core::no_array(),
+                            0,
+                            Point::default(),
+                        )?;
+                    }
+                }
                 imgproc::morphology_ex_def(mask, tmp, imgproc::MORPH_CLOSE, k)?;
                 std::mem::swap(mask, tmp);
                 mask.set_to(&Scalar::all(0.0), other)?;
@@ -331,7 +363,11 @@ impl Vision {
                 imgproc::MORPH_RECT,
                 Size::new(2 * r + 1, 2 * r + 1),
             )?,
-            clean_up: CleanUp::new(params.mask_open_px, params.mask_close_px)?,
+            clean_up: CleanUp::new(
+                params.mask_open_px,
+                params.mask_close_px,
+                params.min_region_px,
+            )?,
             contours: Vector::new(),
             hand_contours: Vector::new(),
             object_contours: Vector::new(),

@@ -546,3 +546,36 @@ fn the_default_clean_up_keeps_a_chip_sized_object_whole() {
     );
     assert_eq!(bbox, raw_box);
 }
+
+#[test]
+fn specks_of_the_hands_colour_are_dropped_before_the_closing_could_join_them() {
+    // A field of 2 × 2 px flecks in the fingers' colour 3 px apart (a shaded table caught by a
+    // skin-coloured range), far from the hand: each is below min_region_px and so is noise; a
+    // closing alone would join them into a 40 × 40 px region that counts as hand.
+    let scene = touching();
+    let mut pixels = scene.to_vec();
+    for y in (400..440).step_by(4) {
+        for x in (40..80).step_by(4) {
+            paint(
+                &mut pixels,
+                Rect::new(x, y, 2, 2),
+                vision::synthetic::HAND_BGR,
+            );
+        }
+    }
+    let frame = Mat::new_rows_cols_with_bytes::<Vec3b>(H as i32, W as i32, &pixels).unwrap();
+    for params in [without_clean_up(), VisionParams::default()] {
+        let mut v = Vision::new(&VisionParams {
+            width_px: W,
+            height_px: H,
+            ..params.clone()
+        })
+        .unwrap();
+        let out = v.step(&frame, &header(1), 0, Phase::Close).unwrap();
+        assert_eq!(
+            out.indexes.hand_area_px,
+            2 * 40 * 120,
+            "the flecks joined the hand with {params:?}"
+        );
+    }
+}
