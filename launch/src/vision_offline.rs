@@ -452,7 +452,7 @@ pub fn run(args: &OfflineArgs) -> anyhow::Result<()> {
     let mut start = Transport::new(args.transport_from.map(|t| t.saturating_sub(args.from)));
     let mut watch = if args.collision {
         Some(vision::approach::ApproachWatch::new(
-            &vision::collision::CollisionParams::for_width(w),
+            &params.collision_params(),
             params.collision_every.max(1),
             &vision,
         )?)

@@ -225,6 +225,11 @@ pub struct VisionParams {
     /// `Approach` phase (2 = every 2nd, as the paper's detector ran on alternate frames);
     /// 0 = off.
     pub collision_every: u32,
+    /// The watch's guard against flow noise: a moving or colliding cluster needs this share of
+    /// the samples a square of the object's size holds
+    /// ([`crate::collision::CollisionParams::min_cluster_share`]). 0 = only the fixed count of
+    /// samples, as before real footage was tried (paper 002 gives no guard).
+    pub collision_min_cluster_share: f32,
 }
 
 impl Default for VisionParams {
@@ -266,6 +271,8 @@ impl Default for VisionParams {
             overlay_dir: None,
             overlay_every: 10,
             collision_every: 2,
+            collision_min_cluster_share: crate::collision::CollisionParams::default()
+                .min_cluster_share,
         }
     }
 }
@@ -280,6 +287,15 @@ impl runtime::Validate for VisionParams {
 }
 
 impl VisionParams {
+    /// The collision watch's settings for these frames: the flow about 160 px wide
+    /// ([`crate::collision::CollisionParams::for_width`]) and this graph's guard.
+    pub fn collision_params(&self) -> crate::collision::CollisionParams {
+        crate::collision::CollisionParams {
+            min_cluster_share: self.collision_min_cluster_share,
+            ..crate::collision::CollisionParams::for_width(self.width_px)
+        }
+    }
+
     /// Checks ranges the types cannot; the error names the key and what is accepted.
     pub fn validate(&self) -> Result<(), VisionError> {
         let bad = |key: &str, message: String| {
@@ -318,6 +334,12 @@ impl VisionParams {
             return bad(
                 "collision_every",
                 format!("{} exceeds 1000 (0 = off)", self.collision_every),
+            );
+        }
+        if !(0.0..=1.0).contains(&self.collision_min_cluster_share) {
+            return bad(
+                "collision_min_cluster_share",
+                format!("{} is outside 0–1", self.collision_min_cluster_share),
             );
         }
         if self.overlay_every == 0 {

@@ -13,7 +13,6 @@ use shm_types::{
 };
 
 use crate::approach::ApproachWatch;
-use crate::collision::CollisionParams;
 use crate::{Vision, VisionError, VisionParams, stage};
 
 /// Slot of `Health::stage_ns` that carries the age of the frame when its step started.
@@ -76,12 +75,8 @@ impl Process for VisionProcess {
         let vision = Vision::new(params).map_err(located)?;
         let watch = if params.collision_every > 0 {
             Some(
-                ApproachWatch::new(
-                    &CollisionParams::for_width(params.width_px),
-                    params.collision_every,
-                    &vision,
-                )
-                .map_err(located)?,
+                ApproachWatch::new(&params.collision_params(), params.collision_every, &vision)
+                    .map_err(located)?,
             )
         } else {
             None

@@ -121,12 +121,8 @@ fn watch_over(gz: &str, labels_file: &str) -> Outcome {
         ..VisionParams::default()
     };
     let mut vision = Vision::new(&params).unwrap();
-    let mut watch = ApproachWatch::new(
-        &CollisionParams::for_width(w),
-        params.collision_every,
-        &vision,
-    )
-    .unwrap();
+    let mut watch =
+        ApproachWatch::new(&params.collision_params(), params.collision_every, &vision).unwrap();
     let (mut checked, mut missing) = (Vec::new(), Vec::new());
     let mut last_box: Option<[f32; 2]> = None;
     let mut frame = Mat::default();
