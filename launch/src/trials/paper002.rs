@@ -495,9 +495,19 @@ where the paper's slow detector let objects be pushed 1–4 cm.
 400 mm away would see it (moved and scaled about the image centre).
 - The flow is used only where the structure tensor's smaller eigenvalue is ≥ `min_texture`, \
 away from a 4-pixel border (Farneback's border estimates are off even between identical \
-frames), and a colliding cluster needs ≥ `min_cluster_px` samples and ≥ \
-`min_relative_flow_px` of flow relative to the dominant flow — guards against flow noise the \
-paper does not give.
+frames), and a colliding cluster needs ≥ `min_cluster_px` samples, ≥ `min_cluster_share` \
+(0.1) of the samples a square of the object's size holds, and ≥ `min_relative_flow_px` of flow \
+relative to the dominant flow — guards against flow noise the paper does not give. The share \
+was chosen on real footage (`box.mp4` of opencv-doc, `processes/vision/tests/box_footage.rs`), \
+where compression noise gave moving clusters of 10–44 samples and the carried box 224–769. \
+Against the count alone (`collision_min_cluster_share = 0` in the graph's vision params, and \
+the masks as thresholded), on the same seeds: Tables I and II and the whole approaches are \
+unchanged; in Fig. 5 four more first attempts went without a detected collision and held \
+anyway (8 skipped instead of 4), and one pose gave no counted grasp in its 4 tries (23 \
+grasps instead of 24). The cell's images have no compression noise, so there the guard only \
+costs sensitivity.
+- Vision's masks are closed and opened before their contours (`mask_close_px` 5, \
+`mask_open_px` 3; `docs/vision-offline.md`, \"Mask clean-up\").
 - x-means' λ (`xmeans.penalty`, 1 = the standard BIC) trades the number of clusters against \
 their variance; larger λ, fewer and wider clusters.
 - Fig. 5: the world's hand is planar, so a rotation acts about y (the axis across the image) \
