@@ -20,7 +20,6 @@ use opencv::videoio::{self, VideoCapture};
 use serde::Deserialize;
 use shm_types::{FrameHeader, Phase, PixelFormat, Stamp};
 use vision::approach::ApproachWatch;
-use vision::collision::CollisionParams;
 use vision::{HsvRanges, Vision, VisionParams};
 
 const DOC: &str = "/usr/share/doc/opencv-doc/opencv4/html";
@@ -255,7 +254,7 @@ fn assert_watch(o: &Outcome) {
     );
 }
 
-/// `box.mp4`: the clip the share of [`CollisionParams::min_cluster_share`] was chosen on.
+/// `box.mp4`: the clip the share of [`vision::collision::CollisionParams::min_cluster_share`] was chosen on.
 #[test]
 fn the_watch_sees_the_carried_box_move_and_nothing_while_all_is_still() {
     let o = watch_over("box.mp4.gz", "box_mp4.toml");
