@@ -77,6 +77,13 @@ impl ApproachWatch {
         self.checks
     }
 
+    /// No reference frame, no last hand position, no summed motion.
+    fn forget(&mut self) {
+        self.detector.reset();
+        self.last_hand = None;
+        self.known_motion = None;
+    }
+
     /// The hand as the last check placed it (fingertips, motion, the object's size).
     pub fn last_view(&self) -> Option<&HandView> {
         self.last_view.as_ref()
@@ -159,15 +166,6 @@ impl ApproachWatch {
             value: c.ratio,
             threshold: self.detector.params().ratio,
         }))
-    }
-}
-
-impl ApproachWatch {
-    /// No reference frame, no last hand position, no summed motion.
-    fn forget(&mut self) {
-        self.detector.reset();
-        self.last_hand = None;
-        self.known_motion = None;
     }
 }
 

@@ -399,13 +399,7 @@ fn a_two_colour_gripper_is_one_hand_when_both_ranges_are_given() {
     // between them (u = 320); with the blue range alone it is the left finger (u = 269.5).
     let scene = touching();
     let mut pixels = scene.to_vec();
-    let r = scene.right;
-    for v in r.y..r.y + r.height {
-        for u in r.x..r.x + r.width {
-            let i = (v as usize * W as usize + u as usize) * 3;
-            pixels[i..i + 3].copy_from_slice(&[40, 200, 40]);
-        }
-    }
+    paint(&mut pixels, scene.right, [40, 200, 40]);
     let frame = Mat::new_rows_cols_with_bytes::<Vec3b>(H as i32, W as i32, &pixels).unwrap();
     let blue = VisionParams::default().hand_hsv.ranges()[0];
     let green = HsvRange {
