@@ -64,6 +64,7 @@ pub const KINDS: &[&str] = &[
     "fake-ur",
     "recorder",
     "live",
+    "bridge",
     "smoke-producer",
     "smoke-consumer",
 ];

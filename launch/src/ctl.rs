@@ -3,13 +3,14 @@
 //! refused with the reason. The supervisor writes every command and its answer into the run's
 //! `events.jsonl`; `docs/security.md` says who may send what.
 
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
-use anyhow::{Result, anyhow, bail};
+use anyhow::Result;
 use clap::{Args, ValueEnum};
 use runtime::Node;
+pub use runtime::ctl::Answer;
 use runtime::graph::Graph;
-use shm_types::{CtlCommand, CtlReply, CtlRequest, service};
+use shm_types::CtlCommand;
 
 /// What `deftgrip ctl` asks.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -30,7 +31,8 @@ pub enum Verb {
 }
 
 impl Verb {
-    fn command(self) -> CtlCommand {
+    /// The supervisor's command.
+    pub fn command(self) -> CtlCommand {
         match self {
             Verb::Status => CtlCommand::Status,
             Verb::Pause => CtlCommand::Pause,
@@ -62,61 +64,17 @@ pub struct CtlArgs {
     pub timeout_s: f64,
 }
 
-/// The supervisor's answer.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct Answer {
-    /// Accepted (done or under way).
-    pub accepted: bool,
-    /// What was done, or why not.
-    pub text: String,
-}
-
 /// Sends `verb` to the supervisor of the graph with `prefix` and waits for its answer.
 pub fn send(prefix: &str, verb: Verb, confirm: bool, timeout: Duration) -> Result<Answer> {
     let node = Node::open(prefix, "deftgrip-ctl", 997)?;
-    let name = service::ctl_name(prefix);
-    let service_name = node.ctl_service_name()?;
-    let service = node
-        .iceoryx()
-        .service_builder(&service_name)
-        .request_response::<CtlRequest, CtlReply>()
-        .open()
-        .map_err(|e| {
-            anyhow!(
-                "no supervisor answers for graph prefix \"{prefix}\" ({e:?}): is the graph running, as this user? (`deftgrip run` starts it; --prefix or --graph say which one)"
-            )
-        })?;
-    let client = service
-        .client_builder()
-        .create()
-        .map_err(|e| anyhow!("connecting to {name}: {e:?}"))?;
     let id = u64::from(std::process::id()) << 16 | 1;
-    let request = CtlRequest {
-        command: verb.command().code(),
-        confirm: u32::from(confirm),
+    Ok(runtime::ctl::send(
+        &node,
+        verb.command(),
+        confirm,
         id,
-    };
-    let pending = client
-        .send_copy(request)
-        .map_err(|e| anyhow!("sending the request: {e:?}"))?;
-    let until = Instant::now() + timeout;
-    while Instant::now() < until {
-        if let Some(reply) = pending
-            .receive()
-            .map_err(|e| anyhow!("receiving the answer: {e:?}"))?
-        {
-            let r = *reply.payload();
-            return Ok(Answer {
-                accepted: r.accepted == 1,
-                text: r.text().to_string(),
-            });
-        }
-        std::thread::sleep(Duration::from_millis(5));
-    }
-    bail!(
-        "the supervisor of \"{prefix}\" did not answer within {:.1} s",
-        timeout.as_secs_f64()
-    )
+        timeout,
+    )?)
 }
 
 /// `deftgrip ctl`: prints the answer; exit status 0 accepted, 1 refused, 2 no answer.

@@ -57,6 +57,13 @@ pub fn check(graph: &Graph, p: &ProcessSpec) -> Result<bool> {
         "live" => {
             graph.checked_params::<live::LiveParams>(p)?;
         }
+        "bridge" => {
+            let params = graph.checked_params::<bridge::BridgeParams>(p)?;
+            // The key file is read where the process will read it, on this machine.
+            params
+                .key()
+                .map_err(|e| anyhow!("{}:{}:1: {e}", graph.path.display(), p.line))?;
+        }
         "world" => contract::<world::process::WorldProcess>(graph, p)?,
         "camera" => contract::<camera::process::Camera>(graph, p)?,
         "supervisor" => {

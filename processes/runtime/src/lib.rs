@@ -11,6 +11,7 @@
 pub mod admission;
 pub mod check;
 pub mod clock;
+pub mod ctl;
 pub mod cycle;
 pub mod error;
 pub mod exec;
