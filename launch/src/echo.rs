@@ -62,3 +62,91 @@ pub fn run(graph: &Graph, name: &str, count: u64, timeout: Duration) -> Result<(
     }
     Ok(())
 }
+
+/// Prints up to `count` messages of `name` that cells' bridges publish on zenoh (of `cell`
+/// only, when given), within `timeout`. The age is against the cell's clock, estimated from
+/// the messages' send times ([`crate::remote::CellClock`]).
+pub fn run_remote(
+    endpoint: &str,
+    cell: Option<&str>,
+    name: &str,
+    count: u64,
+    timeout: Duration,
+) -> Result<()> {
+    use crate::remote::{CellClock, Incoming, Station};
+    let Some(topic) = service::find(name) else {
+        let known: Vec<_> = service::ALL.iter().map(|t| t.name).collect();
+        bail!(
+            "unknown service \"{name}\"; known services: {}",
+            known.join(", ")
+        );
+    };
+    let mut station = Station::open(endpoint, cell)?;
+    let mut clocks: std::collections::HashMap<String, CellClock> = Default::default();
+    let until = Instant::now() + timeout;
+    let mut printed = 0;
+    while printed < count && Instant::now() < until {
+        let Some(i) = station.recv(until.saturating_duration_since(Instant::now()))? else {
+            break;
+        };
+        let clock = clocks.entry(i.cell().to_string()).or_default();
+        match &i {
+            Incoming::Message {
+                cell,
+                topic: t,
+                meta,
+                msg,
+                local_ns,
+            } => {
+                clock.saw(*local_ns, meta.sent_ns);
+                if *t != topic {
+                    continue;
+                }
+                let age_us = clock
+                    .cell_ns(*local_ns)
+                    .map_or(0, |now| now.saturating_sub(meta.stamp.origin_ns) / 1_000);
+                println!(
+                    "{cell} {} seq {} from node {} age {age_us} µs: {msg:?}",
+                    t.name, meta.stamp.seq, meta.stamp.source
+                );
+            }
+            Incoming::Frame {
+                cell,
+                topic: t,
+                meta,
+                data,
+                local_ns,
+            } => {
+                clock.saw(*local_ns, meta.sent_ns);
+                if *t != topic {
+                    continue;
+                }
+                let age_us = clock
+                    .cell_ns(*local_ns)
+                    .map_or(0, |now| now.saturating_sub(meta.stamp.origin_ns) / 1_000);
+                println!(
+                    "{cell} {} seq {} from node {} age {age_us} µs: {} ({} bytes)",
+                    t.name,
+                    meta.stamp.seq,
+                    meta.stamp.source,
+                    meta.type_name,
+                    data.len()
+                );
+            }
+            Incoming::Status {
+                status, local_ns, ..
+            } => {
+                clock.saw(*local_ns, status.now_ns);
+                continue;
+            }
+        }
+        printed += 1;
+    }
+    if printed == 0 {
+        bail!(
+            "nothing of {name} arrived from {} on {endpoint} within {timeout:?} (is the cell's bridge running, linked to that router, and does it bridge {name}?)",
+            cell.map_or_else(|| "any cell".to_string(), |c| format!("cell \"{c}\""))
+        );
+    }
+    Ok(())
+}

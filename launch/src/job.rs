@@ -19,11 +19,12 @@ use runtime::{Input, Node};
 use serde::{Deserialize, Serialize};
 use shm_types::{
     ActuatorState, CommandCause, DecisionKind, GripCommand, GripDecision, Phase, PhaseEvent,
-    SlipState, VisionIndexes, WorldTruth, service,
+    SlipState, Stamp, VisionIndexes, WorldTruth, service,
 };
 
 use crate::report;
 use crate::stamps::{self, Latencies, Span, StampSource};
+use shm_types::service::Topic;
 
 /// Whether a pick succeeded, by paper 000's e_success (§IV-B), from the world's ground truth:
 /// the object was lifted (held clear of the table at some point) and not dropped before the
@@ -93,7 +94,28 @@ struct Open {
 /// Grip commands that wait for the actuator state that applied them.
 const PENDING: usize = 64;
 
-/// The observer.
+/// The judge of a pick-and-place job: fed the cell's messages one by one (by the
+/// [`Observer`] on the robot PC, or by a station from the zenoh bridge), it splits them into
+/// picks and judges each from the world's ground truth.
+pub struct Judge {
+    names: Vec<String>,
+    budget_ns: u64,
+    open: Option<Open>,
+    pending: Vec<(u64, u32)>,
+    /// Finished picks.
+    pub rows: Vec<PickRow>,
+    t0_ns: u64,
+    series: RunSeries,
+    latencies: Latencies,
+    last_truth: Option<WorldTruth>,
+    progress: Vec<Progress>,
+    /// Picks the job makes (the grasp's `picks`), for `pick 3/12`.
+    picks: Option<usize>,
+    /// Truth messages seen, for thinning the plotted series.
+    truths: u32,
+}
+
+/// The observer of `deftgrip run`: read-only subscribers on the robot PC feeding a [`Judge`].
 pub struct Observer {
     _node: Node,
     truth: Input<WorldTruth>,
@@ -103,21 +125,10 @@ pub struct Observer {
     slip: Option<Input<SlipState>>,
     indexes: Option<Input<VisionIndexes>>,
     decisions: Option<Input<GripDecision>>,
-    names: Vec<String>,
-    budget_ns: u64,
-    open: Option<Open>,
-    pending: Vec<(u64, u32)>,
-    /// Finished picks.
-    pub rows: Vec<PickRow>,
-    t0_ns: u64,
-    series: RunSeries,
     /// Subscribers of the chains' topics, by index into the latency plan's topics.
     taps: Vec<(usize, Box<dyn StampSource>)>,
-    latencies: Latencies,
-    last_truth: Option<WorldTruth>,
-    progress: Vec<Progress>,
-    /// Picks the job makes (the grasp's `picks`), for `pick 3/12`.
-    picks: Option<usize>,
+    /// What the subscribers read, judged.
+    pub judge: Judge,
 }
 
 /// A line for the console of `deftgrip run` as the job goes on.
@@ -213,7 +224,16 @@ impl RunSeries {
 impl std::fmt::Debug for Observer {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("Observer")
+            .field("rows", &self.judge.rows.len())
+            .finish_non_exhaustive()
+    }
+}
+
+impl std::fmt::Debug for Judge {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Judge")
             .field("rows", &self.rows.len())
+            .field("open", &self.open.is_some())
             .finish_non_exhaustive()
     }
 }
@@ -263,6 +283,20 @@ fn hist() -> Histogram<u64> {
     Histogram::new_with_bounds(1, 60_000_000_000, 3).expect("static bounds are valid")
 }
 
+/// A subscriber of `topic` when the graph publishes it.
+fn optional<T: shm_types::Message + iceoryx2::prelude::ZeroCopySend>(
+    node: &Node,
+    published: bool,
+    topic: Topic,
+    age: Option<Duration>,
+) -> Result<Option<Input<T>>> {
+    Ok(if published {
+        Some(Input::new(node, topic, age)?)
+    } else {
+        None
+    })
+}
+
 impl Observer {
     /// Subscribes under the graph's prefix. `names` maps the world's object ids to names.
     pub fn new(graph: &Graph, names: Vec<String>) -> Result<Self> {
@@ -273,6 +307,103 @@ impl Observer {
         )?;
         let age = Some(Duration::from_secs(5));
         let publishes = |t| !graph.publishers_of(&t).is_empty();
+        let judge = Judge::new(graph, names, runtime::monotonic_ns())?;
+        let mut taps = Vec::new();
+        for (i, t) in judge.chain_topics(graph)? {
+            taps.push((i, stamps::open(&node, t)?));
+        }
+        Ok(Observer {
+            truth: Input::new(&node, service::WORLD_TRUTH, age)?,
+            phase: Input::new(&node, service::PHASE, age)?,
+            grip: Input::new(&node, service::GRIP_COMMAND, age)?,
+            actuator: Input::new(&node, service::ACTUATOR_STATE, age)?,
+            slip: optional(
+                &node,
+                publishes(service::SLIP_STATE),
+                service::SLIP_STATE,
+                age,
+            )?,
+            decisions: optional(
+                &node,
+                publishes(service::GRIP_DECISION),
+                service::GRIP_DECISION,
+                age,
+            )?,
+            indexes: optional(
+                &node,
+                publishes(service::VISION_INDEXES),
+                service::VISION_INDEXES,
+                age,
+            )?,
+            _node: node,
+            taps,
+            judge,
+        })
+    }
+
+    /// Reads everything that arrived and hands it to the judge: the phase events last, so
+    /// that a pick's last truth, commands and decisions count before it closes.
+    pub fn poll(&mut self) -> Result<()> {
+        let now = runtime::monotonic_ns();
+        let j = &mut self.judge;
+        while let Some(t) = self.truth.receive(now)? {
+            j.truth(&t);
+        }
+        while let Some(g) = self.grip.receive(now)? {
+            j.grip(&g);
+        }
+        while let Some(a) = self.actuator.receive(now)? {
+            j.actuator(&a);
+        }
+        if let Some(slip) = &self.slip {
+            while let Some(s) = slip.receive(now)? {
+                j.slip(&s);
+            }
+        }
+        if let Some(indexes) = &self.indexes {
+            while let Some(v) = indexes.receive(now)? {
+                j.indexes(&v);
+            }
+        }
+        if let Some(decisions) = &self.decisions {
+            while let Some(d) = decisions.receive(now)? {
+                j.decision(&d);
+            }
+        }
+        while let Some(p) = self.phase.receive(now)? {
+            j.phase(&p);
+        }
+        let mut got = Vec::new();
+        for (topic, tap) in &mut self.taps {
+            got.clear();
+            tap.drain(now, &mut got)?;
+            for stamp in &got {
+                j.stamp(*topic, stamp);
+            }
+        }
+        Ok(())
+    }
+
+    /// The console lines since the last call, oldest first.
+    pub fn take_progress(&mut self) -> Vec<Progress> {
+        self.judge.take_progress()
+    }
+
+    /// Writes `picks.md`, `picks.json`, `series.json` and the plots into `dir`.
+    pub fn write(&self, dir: &Path, graph: &Graph) -> Result<Vec<PathBuf>> {
+        self.judge.write(dir, graph)
+    }
+
+    /// The table, as markdown.
+    pub fn markdown(&self, graph: &Graph) -> String {
+        self.judge.markdown(graph)
+    }
+}
+
+impl Judge {
+    /// A judge of `graph`'s job, its series starting at `t0_ns`. `names` maps the world's
+    /// object ids to names.
+    pub fn new(graph: &Graph, names: Vec<String>, t0_ns: u64) -> Result<Self> {
         let budget_ns = graph
             .chains
             .iter()
@@ -280,14 +411,6 @@ impl Observer {
             .map_or(80_000_000, |c| c.budget.as_nanos() as u64);
         let plan = supervisor::Plan::new(graph)?;
         let latencies = Latencies::new(&plan, stamps::RING);
-        let mut taps = Vec::new();
-        for c in &plan.chains {
-            for t in [c.from, c.to] {
-                if !taps.iter().any(|(i, _)| *i == t) {
-                    taps.push((t, stamps::open(&node, plan.topics[t])?));
-                }
-            }
-        }
         let series = RunSeries {
             version: RunSeries::VERSION,
             graph: graph.name.clone(),
@@ -302,40 +425,34 @@ impl Observer {
                 .collect(),
             ..RunSeries::default()
         };
-        Ok(Observer {
-            truth: Input::new(&node, service::WORLD_TRUTH, age)?,
-            phase: Input::new(&node, service::PHASE, age)?,
-            grip: Input::new(&node, service::GRIP_COMMAND, age)?,
-            actuator: Input::new(&node, service::ACTUATOR_STATE, age)?,
-            slip: if publishes(service::SLIP_STATE) {
-                Some(Input::new(&node, service::SLIP_STATE, age)?)
-            } else {
-                None
-            },
-            decisions: if publishes(service::GRIP_DECISION) {
-                Some(Input::new(&node, service::GRIP_DECISION, age)?)
-            } else {
-                None
-            },
-            indexes: if publishes(service::VISION_INDEXES) {
-                Some(Input::new(&node, service::VISION_INDEXES, age)?)
-            } else {
-                None
-            },
-            _node: node,
+        Ok(Judge {
             names,
             budget_ns,
             open: None,
             pending: Vec::with_capacity(PENDING),
             rows: Vec::new(),
-            t0_ns: runtime::monotonic_ns(),
+            t0_ns,
             series,
-            taps,
             latencies,
             last_truth: None,
             progress: Vec::new(),
             picks: pick_count(graph),
+            truths: 0,
         })
+    }
+
+    /// The topics whose stamps the chains' latencies need, as indexes [`Judge::stamp`] takes.
+    pub fn chain_topics(&self, graph: &Graph) -> Result<Vec<(usize, Topic)>> {
+        let plan = supervisor::Plan::new(graph)?;
+        let mut out: Vec<(usize, Topic)> = Vec::new();
+        for c in &plan.chains {
+            for t in [c.from, c.to] {
+                if !out.iter().any(|(i, _)| *i == t) {
+                    out.push((t, plan.topics[t]));
+                }
+            }
+        }
+        Ok(out)
     }
 
     /// The console lines since the last call, oldest first.
@@ -360,119 +477,128 @@ impl Observer {
         ns.saturating_sub(self.t0_ns) as f64 * 1e-9
     }
 
-    /// Reads everything that arrived.
-    pub fn poll(&mut self) -> Result<()> {
-        let now = runtime::monotonic_ns();
-        let mut n = 0u32;
-        while let Some(t) = self.truth.receive(now)? {
-            n += 1;
-            // The world publishes at up to 1 kHz; keep every 20th point for plots.
-            if n % 20 == 1 {
-                let x = self.t(t.stamp.publish_ns);
-                self.series
-                    .truth_force_n
-                    .push(x, f64::from(t.force_n[0] + t.force_n[1]));
-            }
-            // The cell resets to the next object when a pick ends; only this pick's object counts.
-            if let Some(open) = &mut self.open
-                && t.object_id == open.object_id
-            {
-                open.last_truth = Some(t);
-                open.peak_force_n = open.peak_force_n.max(t.force_n[0] + t.force_n[1]);
-                open.flags |= t.flags;
-            }
-            self.last_truth = Some(t);
-        }
-        while let Some(g) = self.grip.receive(now)? {
-            let x = self.t(g.stamp.publish_ns);
+    /// A ground-truth state of the world.
+    pub fn truth(&mut self, t: &WorldTruth) {
+        self.truths = self.truths.wrapping_add(1);
+        // The world publishes at up to 1 kHz; keep every 20th point for plots.
+        if self.truths % 20 == 1 {
+            let x = self.t(t.stamp.publish_ns);
             self.series
-                .commanded_force_n
-                .push(x, f64::from(g.force_n) * 2.0);
-            let cause = CommandCause::try_from(g.cause);
-            if matches!(
-                cause,
-                Ok(CommandCause::TactileSlip | CommandCause::VisionSlip)
-            ) {
-                if let Some(open) = &mut self.open {
-                    open.slips += 1;
-                }
-                if self.pending.len() == PENDING {
-                    self.pending.remove(0);
-                }
-                self.pending.push((g.stamp.origin_ns, g.cause));
-            }
+                .truth_force_n
+                .push(x, f64::from(t.force_n[0] + t.force_n[1]));
         }
-        while let Some(a) = self.actuator.receive(now)? {
-            if let Some(i) = self
-                .pending
-                .iter()
-                .position(|&(origin, _)| origin == a.stamp.origin_ns)
-            {
-                let (origin, _) = self.pending.remove(i);
-                let latency = a.applied_ns.saturating_sub(origin);
-                let x = self.t(a.applied_ns);
-                self.series
-                    .slip_to_applied_ms
-                    .push(x, latency as f64 * 1e-6);
-                if let Some(open) = &mut self.open {
-                    open.latency.saturating_record(latency.max(1));
-                    if latency > self.budget_ns {
-                        open.misses += 1;
-                    }
-                }
-            }
-            let x = self.t(a.stamp.publish_ns);
-            let last = self.series.actuator_force_n.t_s.last();
-            if last.is_none_or(|&lx| x - f64::from(lx) > 0.02) {
-                self.series
-                    .actuator_force_n
-                    .push(x, f64::from(a.force_n) * 2.0);
-            }
+        // The cell resets to the next object when a pick ends; only this pick's object counts.
+        if let Some(open) = &mut self.open
+            && t.object_id == open.object_id
+        {
+            open.last_truth = Some(*t);
+            open.peak_force_n = open.peak_force_n.max(t.force_n[0] + t.force_n[1]);
+            open.flags |= t.flags;
         }
-        if let Some(slip) = &self.slip {
-            while let Some(s) = slip.receive(now)? {
-                let x = s.stamp.publish_ns.saturating_sub(self.t0_ns) as f64 * 1e-9;
-                self.series.beta.push(x, f64::from(s.beta));
-                self.series.f_g_n.push(x, f64::from(s.setpoint_n));
-                self.series.f_des_n.push(x, f64::from(s.desired_n));
+        self.last_truth = Some(*t);
+    }
+
+    /// A grip command of the phase machine.
+    pub fn grip(&mut self, g: &GripCommand) {
+        let x = self.t(g.stamp.publish_ns);
+        self.series
+            .commanded_force_n
+            .push(x, f64::from(g.force_n) * 2.0);
+        let cause = CommandCause::try_from(g.cause);
+        if matches!(
+            cause,
+            Ok(CommandCause::TactileSlip | CommandCause::VisionSlip)
+        ) {
+            if let Some(open) = &mut self.open {
+                open.slips += 1;
             }
+            if self.pending.len() == PENDING {
+                self.pending.remove(0);
+            }
+            self.pending.push((g.stamp.origin_ns, g.cause));
         }
-        if let Some(indexes) = &self.indexes {
-            while let Some(v) = indexes.receive(now)? {
-                let x = v.stamp.publish_ns.saturating_sub(self.t0_ns) as f64 * 1e-9;
-                for (k, series) in self.series.ifg.iter_mut().enumerate() {
-                    series.push(x, f64::from(v.ifg[k]));
+    }
+
+    /// What the actuator applied.
+    pub fn actuator(&mut self, a: &ActuatorState) {
+        if let Some(i) = self
+            .pending
+            .iter()
+            .position(|&(origin, _)| origin == a.stamp.origin_ns)
+        {
+            let (origin, _) = self.pending.remove(i);
+            let latency = a.applied_ns.saturating_sub(origin);
+            let x = self.t(a.applied_ns);
+            self.series
+                .slip_to_applied_ms
+                .push(x, latency as f64 * 1e-6);
+            if let Some(open) = &mut self.open {
+                open.latency.saturating_record(latency.max(1));
+                if latency > self.budget_ns {
+                    open.misses += 1;
                 }
             }
         }
-        if let Some(decisions) = &self.decisions {
-            while let Some(d) = decisions.receive(now)? {
-                if d.kind == DecisionKind::Unholdable.code()
-                    && let Some(open) = &mut self.open
-                {
-                    open.unholdable = true;
-                }
+        let x = self.t(a.stamp.publish_ns);
+        let last = self.series.actuator_force_n.t_s.last();
+        if last.is_none_or(|&lx| x - f64::from(lx) > 0.02) {
+            self.series
+                .actuator_force_n
+                .push(x, f64::from(a.force_n) * 2.0);
+        }
+    }
+
+    /// The slip regulator's state.
+    pub fn slip(&mut self, s: &SlipState) {
+        let x = self.t(s.stamp.publish_ns);
+        self.series.beta.push(x, f64::from(s.beta));
+        self.series.f_g_n.push(x, f64::from(s.setpoint_n));
+        self.series.f_des_n.push(x, f64::from(s.desired_n));
+    }
+
+    /// Vision's indexes of one frame.
+    pub fn indexes(&mut self, v: &VisionIndexes) {
+        let x = self.t(v.stamp.publish_ns);
+        for (k, series) in self.series.ifg.iter_mut().enumerate() {
+            series.push(x, f64::from(v.ifg[k]));
+        }
+    }
+
+    /// A decision of the phase machine.
+    pub fn decision(&mut self, d: &GripDecision) {
+        if d.kind == DecisionKind::Unholdable.code()
+            && let Some(open) = &mut self.open
+        {
+            open.unholdable = true;
+        }
+    }
+
+    /// A stamp of a chain's topic (`topic` from [`Judge::chain_topics`]).
+    pub fn stamp(&mut self, topic: usize, stamp: &Stamp) {
+        for m in self.latencies.observe(topic, stamp) {
+            if m.kind == Span::Chain {
+                let x = self.t(stamp.publish_ns);
+                self.series.chains[m.index]
+                    .latency_ms
+                    .push(x, m.latency_ns as f64 * 1e-6);
             }
         }
-        while let Some(p) = self.phase.receive(now)? {
-            self.on_phase(&p);
-        }
-        let mut got = Vec::new();
-        for (topic, tap) in &mut self.taps {
-            got.clear();
-            tap.drain(now, &mut got)?;
-            for stamp in &got {
-                for m in self.latencies.observe(*topic, stamp) {
-                    if m.kind == Span::Chain {
-                        let x = stamp.publish_ns.saturating_sub(self.t0_ns) as f64 * 1e-9;
-                        self.series.chains[m.index]
-                            .latency_ms
-                            .push(x, m.latency_ns as f64 * 1e-6);
-                    }
-                }
-            }
-        }
-        Ok(())
+    }
+
+    /// A phase transition of the phase machine: opens and closes picks.
+    pub fn phase(&mut self, p: &PhaseEvent) {
+        self.on_phase(p);
+    }
+
+    /// The pick under way: its object's name and the phase it is in, when one is open.
+    pub fn current(&self) -> Option<(String, Option<&str>)> {
+        let open = self.open.as_ref()?;
+        let name = self
+            .names
+            .get(open.object_id as usize)
+            .cloned()
+            .unwrap_or_else(|| format!("object {}", open.object_id));
+        Some((name, open.phases.last().map(String::as_str)))
     }
 
     fn on_phase(&mut self, p: &PhaseEvent) {

@@ -14,11 +14,14 @@ mod console;
 mod ctl;
 mod delays;
 mod echo;
+mod fleet;
 mod install;
 mod job;
 mod lockstep;
 mod params_check;
 mod plot;
+mod record;
+mod remote;
 mod repeat;
 mod replay;
 mod report;
@@ -71,13 +74,21 @@ enum Command {
     },
     /// The operator's commands for a running graph (status, pause, resume, place, stop, release-power), answered by its supervisor
     Ctl(ctl::CtlArgs),
-    /// Print the messages of one service of a running graph.
+    /// Print the messages of one service of a running graph (or, with --zenoh, of the cells
+    /// a station reaches through their bridges).
     Echo {
         /// Service, e.g. tactile/sample.
         service: String,
         /// Graph file (for its prefix).
         #[arg(long, default_value = "launch/graphs/sim-cell.toml")]
         graph: PathBuf,
+        /// Read the service from the cells' zenoh bridges through this router (or listening
+        /// bridge), e.g. tcp/10.0.0.5:7447.
+        #[arg(long)]
+        zenoh: Option<String>,
+        /// Only this cell (with --zenoh).
+        #[arg(long)]
+        cell: Option<String>,
         /// Messages to print.
         #[arg(long, default_value_t = 10)]
         count: u64,
@@ -111,13 +122,23 @@ enum Command {
     /// Install a systemd unit that starts the graph's supervisor at boot as the cell's user,
     /// and udev rules for the USB serial adapters (--dry-run prints them).
     Install(install::InstallArgs),
+    /// A station's view of every cell its zenoh router reaches: phase, picks placed / failed /
+    /// damaged, faults, budget state, last seen.
+    Fleet(fleet::FleetArgs),
+    /// Record what the cells' zenoh bridges publish: one MCAP session per cell, readable by
+    /// `deftgrip replay`.
+    Record(record::RecordArgs),
+    /// A zenoh router for the cells' bridges and the stations to meet at (what zenohd is,
+    /// without plugins), until SIGINT or SIGTERM.
+    Router(remote::RouterArgs),
 }
 
 /// The command line's log filter when `RUST_LOG` is not set: the contract processes the
 /// virtual-clock executor steps in this process log each phase and lift at `info`, which the
 /// realtime processes write to their own logs; here they would bury the report.
 const LOG_FILTER: &str = "info,world::process=warn,camera::process=warn,vision::process=warn,\
-tactile::process=warn,slip::process=warn,grasp::process=warn,actuator::process=warn,arm::process=warn";
+tactile::process=warn,slip::process=warn,grasp::process=warn,actuator::process=warn,arm::process=warn,\
+zenoh=warn";
 
 fn main() -> ExitCode {
     runtime::per_user::owner_only_files();
@@ -172,12 +193,26 @@ fn main() -> ExitCode {
         Command::Echo {
             service,
             graph,
+            zenoh,
+            cell,
             count,
             timeout_s,
-        } => Graph::load(&graph)
-            .map_err(anyhow::Error::from)
-            .and_then(|g| echo::run(&g, &service, count, Duration::from_secs(timeout_s)))
-            .map(|()| ExitCode::SUCCESS),
+        } => match zenoh {
+            Some(endpoint) => echo::run_remote(
+                &endpoint,
+                cell.as_deref(),
+                &service,
+                count,
+                Duration::from_secs(timeout_s),
+            ),
+            None if cell.is_some() => Err(anyhow::anyhow!(
+                "--cell goes with --zenoh (a cell seen through its bridge)"
+            )),
+            None => Graph::load(&graph)
+                .map_err(anyhow::Error::from)
+                .and_then(|g| echo::run(&g, &service, count, Duration::from_secs(timeout_s))),
+        }
+        .map(|()| ExitCode::SUCCESS),
         Command::Trials(args) => trials::command(&args),
         Command::Vision(args) => vision_offline::run(&args).map(|()| ExitCode::SUCCESS),
         Command::Top(args) => top::command(&args).map(|()| ExitCode::SUCCESS),
@@ -185,6 +220,9 @@ fn main() -> ExitCode {
         Command::Replay(args) => replay::command(&args),
         Command::Delays(args) => delays::command(&args).map(|()| ExitCode::SUCCESS),
         Command::Install(args) => install::command(&args),
+        Command::Fleet(args) => fleet::command(&args).map(|()| ExitCode::SUCCESS),
+        Command::Record(args) => record::command(&args).map(|()| ExitCode::SUCCESS),
+        Command::Router(args) => remote::router(&args).map(|()| ExitCode::SUCCESS),
     };
     match result {
         Ok(code) => code,

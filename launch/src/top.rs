@@ -57,6 +57,14 @@ pub struct TopArgs {
     /// Width and height of the printed screen, characters.
     #[arg(long, num_args = 2, value_names = ["COLS", "ROWS"], default_values_t = [160, 48])]
     pub size: Vec<u16>,
+    /// Watch a cell on another machine through its zenoh bridge: the router (or listening
+    /// bridge) to reach, e.g. tcp/10.0.0.5:7447. The graph comes from the cell's bridge; rates
+    /// and latencies are of the topics the bridge carries; CPU use is not known remotely.
+    #[arg(long)]
+    pub zenoh: Option<String>,
+    /// The cell to watch with --zenoh (needed when several answer).
+    #[arg(long)]
+    pub cell: Option<String>,
 }
 
 /// One process as `top` sees it.
@@ -851,6 +859,136 @@ impl Tap {
     }
 }
 
+/// Where a [`Model`]'s messages come from: the graph's shared memory on this machine, or a
+/// cell's zenoh bridge.
+trait Feed {
+    /// Feeds everything that arrived into `model`.
+    fn poll(&mut self, model: &mut Model) -> Result<()>;
+    /// The cell's CLOCK_MONOTONIC now.
+    fn now_ns(&self) -> u64;
+}
+
+impl Feed for Tap {
+    fn poll(&mut self, model: &mut Model) -> Result<()> {
+        Tap::poll(self, model)
+    }
+
+    fn now_ns(&self) -> u64 {
+        monotonic_ns()
+    }
+}
+
+/// A cell seen through its zenoh bridge.
+struct RemoteTap {
+    station: crate::remote::Station,
+    cell: String,
+    clock: crate::remote::CellClock,
+}
+
+/// Messages taken from the station in one poll at most.
+const REMOTE_BATCH: usize = 20_000;
+
+impl RemoteTap {
+    /// Attaches to `cell` (or the only cell) through `endpoint`; returns its graph too.
+    fn open(endpoint: &str, cell: Option<&str>) -> Result<(Self, Graph)> {
+        use crate::remote::{INFO_TIMEOUT, Station, graph_of};
+        let station = Station::open(endpoint, cell)?;
+        let infos = station.infos(cell, INFO_TIMEOUT)?;
+        let info = match (cell, infos.len()) {
+            (_, 1) => infos.into_values().next().expect("one info"),
+            (Some(c), _) => anyhow::bail!(
+                "cell \"{c}\" did not answer on {endpoint} within {:.0} s (is its bridge running, and linked to that router?)",
+                INFO_TIMEOUT.as_secs_f64()
+            ),
+            (None, 0) => anyhow::bail!(
+                "no cell answered on {endpoint} within {:.0} s (is a bridge running, and linked to that router?)",
+                INFO_TIMEOUT.as_secs_f64()
+            ),
+            (None, _) => anyhow::bail!(
+                "{} cells answer on {endpoint}: {}; choose one with --cell",
+                infos.len(),
+                infos.keys().cloned().collect::<Vec<_>>().join(", ")
+            ),
+        };
+        let graph = graph_of(&info)?;
+        let mut tap = RemoteTap {
+            station,
+            cell: info.cell.clone(),
+            clock: crate::remote::CellClock::default(),
+        };
+        // The first message sets the clock offset before the model starts.
+        let until = Instant::now() + INFO_TIMEOUT;
+        while tap.clock.cell_ns(0).is_none() && Instant::now() < until {
+            if let Some(i) = tap.station.recv(Duration::from_millis(100))? {
+                tap.saw(&i);
+            }
+        }
+        Ok((tap, graph))
+    }
+
+    fn saw(&mut self, i: &crate::remote::Incoming) {
+        use crate::remote::Incoming;
+        match i {
+            Incoming::Message { meta, local_ns, .. } | Incoming::Frame { meta, local_ns, .. } => {
+                self.clock.saw(*local_ns, meta.sent_ns);
+            }
+            Incoming::Status {
+                status, local_ns, ..
+            } => self.clock.saw(*local_ns, status.now_ns),
+        }
+    }
+}
+
+impl Feed for RemoteTap {
+    fn poll(&mut self, model: &mut Model) -> Result<()> {
+        use crate::remote::Incoming;
+        use shm_types::Message;
+        let mut batch: Vec<(Topic, Stamp)> = Vec::new();
+        for _ in 0..REMOTE_BATCH {
+            let Some(i) = self.station.recv(Duration::ZERO)? else {
+                break;
+            };
+            if i.cell() != self.cell {
+                continue;
+            }
+            self.saw(&i);
+            match &i {
+                Incoming::Message {
+                    topic, meta, msg, ..
+                } => {
+                    let stamp = Stamp::from(meta.stamp);
+                    if let Some(v) = BudgetViolation::unwrap(msg) {
+                        model.violation(&v);
+                        continue;
+                    }
+                    batch.push((*topic, stamp));
+                    if let Some(h) = Heartbeat::unwrap(msg) {
+                        model.heartbeat(&h);
+                    } else if let Some(h) = Health::unwrap(msg) {
+                        model.health(&h);
+                    } else if let Some(p) = PhaseEvent::unwrap(msg) {
+                        model.phase(&p);
+                    } else if let Some(a) = ActuatorState::unwrap(msg) {
+                        model.actuator(&a);
+                    } else if let Some(s) = SlipState::unwrap(msg) {
+                        model.slip(&s);
+                    }
+                }
+                Incoming::Frame { topic, meta, .. } => {
+                    batch.push((*topic, Stamp::from(meta.stamp)));
+                }
+                Incoming::Status { .. } => {}
+            }
+        }
+        model.messages(&batch);
+        Ok(())
+    }
+
+    fn now_ns(&self) -> u64 {
+        self.clock.cell_ns(monotonic_ns()).unwrap_or(0)
+    }
+}
+
 /// CPU use is sampled this often (the first sample only sets the baseline).
 const CPU_EVERY: Duration = Duration::from_millis(500);
 /// Inputs are read this often; the screen is drawn every [`DRAW_EVERY`].
@@ -859,18 +997,32 @@ const DRAW_EVERY: Duration = Duration::from_millis(250);
 
 /// `deftgrip top`.
 pub fn command(args: &TopArgs) -> Result<()> {
+    if let Some(endpoint) = &args.zenoh {
+        let (mut tap, graph) = RemoteTap::open(endpoint, args.cell.as_deref())?;
+        let mut model = Model::new(&graph, tap.now_ns())?;
+        return watch(args, &mut tap, &mut model);
+    }
+    if args.cell.is_some() {
+        anyhow::bail!("--cell goes with --zenoh (a cell seen through its bridge)");
+    }
     let graph = Graph::load(&args.graph)?;
     let mut model = Model::new(&graph, monotonic_ns())?;
     let mut tap = Tap::open(&graph, &model, args.run_dir.as_deref())?;
+    watch(args, &mut tap, &mut model)
+}
+
+/// Feeds `model` from `feed` and draws it: live in the terminal, or once after
+/// `--snapshot-s`.
+fn watch(args: &TopArgs, tap: &mut dyn Feed, model: &mut Model) -> Result<()> {
     if let Some(seconds) = args.snapshot_s {
         let until = Instant::now() + Duration::from_secs_f64(seconds.max(0.0));
         while Instant::now() < until {
-            tap.poll(&mut model)?;
+            tap.poll(model)?;
             std::thread::sleep(POLL);
         }
         let (cols, rows) = (args.size[0], args.size[1]);
         let mut terminal = ratatui::Terminal::new(TestBackend::new(cols, rows))?;
-        terminal.draw(|f| render(f, &mut model, monotonic_ns()))?;
+        terminal.draw(|f| render(f, model, tap.now_ns()))?;
         print!("{}", screen_text(terminal.backend()));
         return Ok(());
     }
@@ -878,9 +1030,9 @@ pub fn command(args: &TopArgs) -> Result<()> {
     let result = (|| -> Result<()> {
         let mut drawn: Option<Instant> = None;
         loop {
-            tap.poll(&mut model)?;
+            tap.poll(model)?;
             if drawn.is_none_or(|d| d.elapsed() >= DRAW_EVERY) {
-                terminal.draw(|f| render(f, &mut model, monotonic_ns()))?;
+                terminal.draw(|f| render(f, model, tap.now_ns()))?;
                 drawn = Some(Instant::now());
             }
             if event::poll(POLL)?

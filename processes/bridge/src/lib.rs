@@ -90,6 +90,9 @@ pub struct BridgeParams {
     pub scouting: bool,
     /// A zenoh configuration file (JSON5) to start from; the keys above override it.
     pub zenoh_config: Option<PathBuf>,
+    /// Also bridge `graph/heartbeat` and `graph/health`, which every process publishes and no
+    /// `[[process.input]]` can name (a station's `top` and `fleet` read them).
+    pub liveness: bool,
     /// Poll period, milliseconds (1–100).
     pub period_ms: u64,
     /// Messages taken from one topic in one cycle at most (16–10000).
@@ -130,6 +133,7 @@ impl Default for BridgeParams {
             listen: Vec::new(),
             scouting: false,
             zenoh_config: None,
+            liveness: true,
             period_ms: 5,
             max_per_cycle: 256,
             queue: 1024,

@@ -12,7 +12,7 @@
 
 use std::process::ExitCode;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering};
 use std::time::Duration;
 
 use bridge::auth::{self, Guard, Reply};
@@ -26,7 +26,7 @@ use runtime::liveness::Liveness;
 use runtime::process::ProcessCtx;
 use runtime::{FrameInput, Input, InputCounts, Node, RuntimeError, monotonic_ns};
 use shm_types::service::{Payload, Topic};
-use shm_types::{CtlCommand, FrameHeader, Message, ProcessState};
+use shm_types::{CtlCommand, FrameHeader, Message, PhaseEvent, ProcessState};
 use zenoh::Wait;
 use zenoh::qos::CongestionControl;
 
@@ -55,6 +55,8 @@ struct Counters {
     routers: AtomicU64,
     peers: AtomicU64,
     reconnects: AtomicU64,
+    /// The last phase entered, `Phase` code (0: none yet).
+    phase: AtomicU32,
     /// The session reaches a router or a peer.
     linked: AtomicBool,
     /// It did once, and lost them all since.
@@ -76,6 +78,7 @@ impl Counters {
             reconnects: get(&self.reconnects) as u32,
             ctl_accepted: get(&self.ctl_accepted),
             ctl_refused: get(&self.ctl_refused),
+            phase: self.phase.load(Ordering::Relaxed),
         }
     }
 }
@@ -122,6 +125,10 @@ impl<T: Message + ZeroCopySend> Tap for MessageTap<T> {
             };
             n += 1;
             counters.received.fetch_add(1, Ordering::Relaxed);
+            if T::TYPE_NAME == PhaseEvent::TYPE_NAME {
+                let p: PhaseEvent = bytemuck::pod_read_unaligned(bytemuck::bytes_of(&msg));
+                counters.phase.store(p.to, Ordering::Relaxed);
+            }
             let out = Outgoing {
                 topic: self.topic,
                 bytes: bytemuck::bytes_of(&msg).to_vec(),
@@ -291,6 +298,7 @@ struct Commands {
     guard: Option<Guard>,
     node: Option<Node>,
     prefix: String,
+    process: String,
     node_id: u32,
     cell: String,
     counters: Arc<Counters>,
@@ -324,7 +332,8 @@ impl Commands {
             other => return refuse(format!("unknown verb \"{other}\"")),
         };
         if self.node.is_none() {
-            match Node::open(&self.prefix, "bridge-ctl", self.node_id) {
+            // Named as the process: the supervisor knows the node as the graph's bridge.
+            match Node::open(&self.prefix, &self.process, self.node_id) {
                 Ok(n) => self.node = Some(n),
                 Err(e) => return refuse(format!("cannot reach the supervisor: {e}")),
             }
@@ -451,8 +460,14 @@ fn run(ctx: &ProcessCtx) -> Result<(), RuntimeError> {
     let mut publishers = Vec::new();
     let mut topics = Vec::new();
     let mut frame_parts = None;
-    for input in &ctx.spec.inputs {
-        let topic: Topic = input.topic;
+    let liveness_topics = [shm_types::service::HEARTBEAT, shm_types::service::HEALTH];
+    let wanted = ctx.spec.inputs.iter().map(|i| i.topic).chain(
+        liveness_topics
+            .into_iter()
+            .filter(|_| params.liveness)
+            .filter(|t| ctx.spec.inputs.iter().all(|i| i.topic.name != t.name)),
+    );
+    for topic in wanted {
         match topic.payload {
             Payload::Frame => {
                 let frames = match params.frame_interval_ns() {
@@ -578,6 +593,7 @@ fn run(ctx: &ProcessCtx) -> Result<(), RuntimeError> {
             },
             node: None,
             prefix: ctx.graph.prefix.clone(),
+            process: ctx.spec.name.clone(),
             node_id: ctx.graph.processes.len() as u32 + 200,
             cell: cell.clone(),
             counters: counters.clone(),

@@ -146,6 +146,10 @@ pub struct Status {
     pub ctl_accepted: u64,
     /// See `ctl_accepted`.
     pub ctl_refused: u64,
+    /// The phase the phase machine entered last (`shm_types::Phase` code), 0 before the first
+    /// `grasp/phase` message: a station that attaches between transitions knows it at once.
+    #[serde(default)]
+    pub phase: u32,
 }
 
 /// What is wrong with something received.

@@ -196,6 +196,12 @@ pub fn arm_fault_injection() -> Result<Option<Duration>, RuntimeError> {
     Ok(Some(Duration::from_millis(ms)))
 }
 
+/// `true` once SIGINT or SIGTERM arrived (the handler is installed on the first call), for
+/// tools that run until they are told to stop.
+pub fn termination_requested() -> bool {
+    SignalHandler::termination_requested()
+}
+
 /// Busy-spins for the armed spike length when a SIGUSR1 arrived since the last step; the
 /// loops call it at the start of every step they time. Returns `true` when it spun.
 pub fn inject_pending_spike() -> bool {

@@ -6,7 +6,9 @@
 //! **Who may send.** The service lives in the graph's per-user iceoryx2 root, so only the
 //! user the cell runs as can open it at all; of that user's processes, only the `deftgrip`
 //! command (the binary beside the process binaries, checked through `/proc/<pid>/exe` of the
-//! client's node) is answered. Any other client is refused and reported as a security event.
+//! client's node) is answered — and the graph's zenoh bridge (`deftgrip-bridge` beside them)
+//! when its `remote_ctl` is on: it relays the commands a station signed with the cell's key.
+//! Any other client is refused and reported as a security event.
 
 use std::path::{Path, PathBuf};
 
@@ -28,21 +30,23 @@ pub struct CtlServer {
     server: Server<Ipc, CtlRequest, (), CtlReply, ()>,
     pending: Vec<(u64, Active)>,
     next_id: u64,
-    deftgrip: PathBuf,
+    /// The executables answered: `deftgrip`, and the bridge when it relays.
+    allowed: Vec<PathBuf>,
 }
 
 impl std::fmt::Debug for CtlServer {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("CtlServer")
             .field("pending", &self.pending.len())
-            .field("deftgrip", &self.deftgrip)
+            .field("allowed", &self.allowed)
             .finish_non_exhaustive()
     }
 }
 
 impl CtlServer {
-    /// Creates the service of `node`'s graph; `deftgrip` is the command's executable.
-    pub fn open(node: &Node, deftgrip: &Path) -> Result<Self> {
+    /// Creates the service of `node`'s graph, answering clients that run one of `allowed`
+    /// (the `deftgrip` command's executable first).
+    pub fn open(node: &Node, allowed: &[&Path]) -> Result<Self> {
         let name = service::ctl_name(node.prefix());
         let service_name = node.ctl_service_name()?;
         let service = node
@@ -62,9 +66,10 @@ impl CtlServer {
             server,
             pending: Vec::new(),
             next_id: 1,
-            deftgrip: deftgrip
-                .canonicalize()
-                .unwrap_or_else(|_| deftgrip.to_path_buf()),
+            allowed: allowed
+                .iter()
+                .map(|p| p.canonicalize().unwrap_or_else(|_| p.to_path_buf()))
+                .collect(),
         })
     }
 
@@ -92,7 +97,7 @@ impl CtlServer {
         }
     }
 
-    /// `Ok` when the client's node runs the `deftgrip` command.
+    /// `Ok` when the client's node runs one of the allowed executables.
     fn check_client(&self, active: &Active) -> Result<(), String> {
         let origin = active.origin();
         let mut node_id = None;
@@ -111,13 +116,17 @@ impl CtlServer {
             .map_err(|_| "a client whose process is unknown".to_string())?;
         let exe = std::fs::read_link(format!("/proc/{pid}/exe"))
             .map_err(|e| format!("pid {pid}, whose executable cannot be read ({e})"))?;
-        if exe == self.deftgrip {
+        if self.allowed.contains(&exe) {
             Ok(())
         } else {
             Err(format!(
                 "pid {pid} running {} (not {})",
                 exe.display(),
-                self.deftgrip.display()
+                self.allowed
+                    .iter()
+                    .map(|p| p.display().to_string())
+                    .collect::<Vec<_>>()
+                    .join(" or ")
             ))
         }
     }

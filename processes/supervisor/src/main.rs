@@ -86,6 +86,20 @@ fn main() -> ExitCode {
     }
 }
 
+/// `true` when a `bridge` process of the graph takes remote commands (`remote_ctl = true`).
+fn relays_remote_commands(graph: &Graph) -> bool {
+    #[derive(serde::Deserialize)]
+    struct RemoteCtl {
+        #[serde(default)]
+        remote_ctl: bool,
+    }
+    graph
+        .processes
+        .iter()
+        .filter(|p| p.kind == "bridge")
+        .any(|p| graph.params::<RemoteCtl>(p).is_ok_and(|r| r.remote_ctl))
+}
+
 /// Prints a line for `deftgrip run` and people: `<TAG> <text>`.
 fn say(tag: &str, text: &str) {
     let mut out = std::io::stdout().lock();
@@ -314,8 +328,15 @@ fn run(args: &Args) -> Result<ExitCode> {
     // binary beside the process binaries is the graph's own observer.
     let mut sup = Supervisor::new(plan.clone(), &clock);
     sup.set_observer_exe(bin_dir.join("deftgrip"));
-    // `deftgrip ctl`: answered every loop, from the deftgrip command only.
-    let mut ctl = supervisor::ctl_server::CtlServer::open(&node, &bin_dir.join("deftgrip"))?;
+    // `deftgrip ctl`: answered every loop, from the deftgrip command only — and from the
+    // graph's zenoh bridge when it relays signed remote commands (params.remote_ctl).
+    let deftgrip = bin_dir.join("deftgrip");
+    let bridge = bin_dir.join("deftgrip-bridge");
+    let mut allowed = vec![deftgrip.as_path()];
+    if relays_remote_commands(&graph) {
+        allowed.push(bridge.as_path());
+    }
+    let mut ctl = supervisor::ctl_server::CtlServer::open(&node, &allowed)?;
     let waitset = WaitSetBuilder::new()
         .create::<Ipc>()
         .map_err(|e| anyhow::anyhow!("waitset: {e:?}"))?;
