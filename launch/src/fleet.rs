@@ -343,7 +343,7 @@ mod tests {
         }
     }
 
-    fn incoming<T: Message>(topic: shm_types::service::Topic, msg: T, at_ns: u64) -> Incoming {
+    fn incoming<T: Message>(topic: service::Topic, msg: T, at_ns: u64) -> Incoming {
         let stamp = *msg.stamp();
         Incoming::Message {
             cell: "line-1".into(),

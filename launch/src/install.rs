@@ -730,7 +730,7 @@ mod tests {
             value(&text, "TimeoutStopSec"),
             format!("{}s", unit.processes as u64 * 2 + STOP_MARGIN_S)
         );
-        assert_eq!(unit.processes, 10);
+        assert_eq!(unit.processes, 11);
         for key in ["Wants=", "After=", "SupplementaryGroups=", "Environment="] {
             assert!(!text.contains(key), "{key} in\n{text}");
         }

@@ -18,9 +18,10 @@
 //!   request is signed with the cell's key ([`auth`]); every refusal is logged.
 //! - **Never in the control path's way.** The process only subscribes, runs SCHED_OTHER and
 //!   unpinned, and polls every `period_ms`. The loop copies a message into a bounded queue of
-//!   `queue` entries and goes on; a thread of its own hands them to zenoh, whose publishers
-//!   drop rather than block (`CongestionControl::Drop`). A slow or absent network fills the
-//!   queue, and what does not fit is dropped and counted, never waited for.
+//!   `queue` entries and goes on; a thread of its own hands them to zenoh, and waits when
+//!   zenoh's transmission queue is full (`congestion = "block"`, the default; `"drop"` lets
+//!   zenoh drop instead). A slow network fills the loop's queue, and what does not fit is
+//!   dropped and counted, never waited for.
 //!
 //! The library holds the params, the key expressions, the wire format and the command
 //! authentication, which `deftgrip check` and the station's tools (`deftgrip fleet`, `top`,
@@ -70,6 +71,16 @@ pub enum FrameFormat {
     Png,
 }
 
+/// What a full zenoh transmission queue does to the bridge's sender thread.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Congestion {
+    /// Wait (the sender thread only; the loop never waits).
+    Block,
+    /// Drop the message in zenoh.
+    Drop,
+}
+
 /// The default endpoint: a zenoh router on this machine (`deftgrip router`, or `zenohd`).
 pub const DEFAULT_ENDPOINT: &str = "tcp/127.0.0.1:7447";
 
@@ -111,6 +122,11 @@ pub struct BridgeParams {
     /// zenoh's express flag on every publisher: sent at once instead of batched (lower
     /// latency, more packets).
     pub express: bool,
+    /// What the sender thread does when zenoh's transmission queue is full: `block` waits for
+    /// it (the loop's own queue then fills, and what does not fit is dropped and counted;
+    /// nothing is lost while the network keeps up on average), `drop` lets zenoh drop the
+    /// message (uncounted: the station sees the sequence gap).
+    pub congestion: Congestion,
     /// Answer operator commands from zenoh (`deftgrip ctl --zenoh`), when signed with the key.
     pub remote_ctl: bool,
     /// The cell's command key, at least 16 bytes, in the graph file (anyone who reads the file
@@ -142,6 +158,7 @@ impl Default for BridgeParams {
             jpeg_quality: 80,
             png_compression: 1,
             express: true,
+            congestion: Congestion::Block,
             remote_ctl: false,
             ctl_key: None,
             ctl_key_file: None,

@@ -17,7 +17,7 @@ use std::time::Duration;
 
 use bridge::auth::{self, Guard, Reply};
 use bridge::wire::{self, Info, Meta, StampJson, Status, TopicInfo};
-use bridge::{BridgeParams, FrameFormat, keys};
+use bridge::{BridgeParams, Congestion, FrameFormat, keys};
 use crossbeam::channel::{Receiver, Sender, TrySendError, bounded};
 use iceoryx2::prelude::ZeroCopySend;
 use recording::encode::{self, FrameScratch, ImageCodec};
@@ -447,10 +447,14 @@ fn run(ctx: &ProcessCtx) -> Result<(), RuntimeError> {
             compression: params.png_compression,
         },
     };
+    let congestion = match params.congestion {
+        Congestion::Block => CongestionControl::Block,
+        Congestion::Drop => CongestionControl::Drop,
+    };
     let declare = |topic: &str| {
         session
             .declare_publisher(keys::topic(&cell, topic))
-            .congestion_control(CongestionControl::Drop)
+            .congestion_control(congestion)
             .express(params.express)
             .wait()
             .map_err(zerr(format!("declaring the publisher of {topic}")))
