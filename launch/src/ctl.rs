@@ -110,23 +110,23 @@ pub fn send_remote(
         .timeout(timeout)
         .wait()
         .map_err(|e| anyhow::anyhow!("asking {key_expr}: {e}"))?;
-    let mut answer = None;
-    while let Ok(reply) = replies.recv() {
-        match reply.result() {
+    // The first answer counts (one bridge serves a cell's key).
+    let answer = match replies.recv() {
+        Ok(reply) => match reply.result() {
             Ok(sample) => {
                 let bytes = sample.payload().to_bytes();
-                answer = Some(
+                Some(
                     wire::read_json::<auth::Reply>(&bytes, auth::MAX_REQUEST_BYTES * 4)
                         .map_err(|e| anyhow::anyhow!("{key_expr}: unreadable answer: {e}"))?,
-                );
-                break;
+                )
             }
             Err(e) => {
                 let bytes = e.payload().to_bytes();
                 anyhow::bail!("{key_expr}: {}", String::from_utf8_lossy(&bytes));
             }
-        }
-    }
+        },
+        Err(_) => None,
+    };
     let _ = session.close().wait();
     answer.ok_or_else(|| {
         anyhow::anyhow!(

@@ -17,9 +17,10 @@
 //!   its compute time per frame). An input read only at the receiver's releases waits for them
 //!   and nothing else. An unmeasured waking hop takes [`UNMEASURED_HOP_NS`].
 //!
-//! The supervisor and the recorder are not stepped: they watch a realtime graph. The trial
-//! protocol chooses the object, the seed and the sensing channels (camera and vision run only
-//! when the grasp senses by vision, tactile and slip only when it senses by touch).
+//! The supervisor, the recorder, the live view and the bridge are not stepped: they watch a
+//! realtime graph. The trial protocol chooses the object, the seed and the sensing channels
+//! (camera and vision run only when the grasp senses by vision, tactile and slip only when it
+//! senses by touch).
 //! [`Cell::run_pick`] runs one pick-and-place and judges it from the world's ground truth
 //! ([`WorldTruth`]), never from what the controller believes.
 

@@ -62,7 +62,7 @@ pub fn check(graph: &Graph, p: &ProcessSpec) -> Result<bool> {
             // The key file is read where the process will read it, on this machine.
             params
                 .key()
-                .map_err(|e| anyhow!("{}:{}:1: {e}", graph.path.display(), p.line))?;
+                .map_err(|e| graph.params_error(p, e.key, e.message))?;
         }
         "world" => contract::<world::process::WorldProcess>(graph, p)?,
         "camera" => contract::<camera::process::Camera>(graph, p)?,

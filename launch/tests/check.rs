@@ -28,7 +28,7 @@ fn assert_error(file: &str, expected: &str) {
 fn an_unknown_process_kind_is_named_with_the_known_ones() {
     assert_error(
         "unknown_kind.toml",
-        "7:8: process[0].kind: unknown process kind \"tactle\"; known kinds: supervisor, world, camera, tactile, vision, slip, grasp, actuator, arm, fake-mg400, fake-ur, recorder, live, smoke-producer, smoke-consumer",
+        "7:8: process[0].kind: unknown process kind \"tactle\"; known kinds: supervisor, world, camera, tactile, vision, slip, grasp, actuator, arm, fake-mg400, fake-ur, recorder, live, bridge, smoke-producer, smoke-consumer",
     );
 }
 
@@ -215,5 +215,13 @@ fn a_stall_timeout_shorter_than_two_heartbeats_is_refused() {
     assert_error(
         "stall_below_heartbeat.toml",
         "11:1: supervisor.params.stall_ms: 300 ms is shorter than twice the longest a healthy \"producer\" goes between two heartbeats (its period 250ms), so it would be reported stalled; use at least 500 ms",
+    );
+}
+
+#[test]
+fn a_bridge_endpoint_that_is_not_tcp_is_refused_with_the_accepted_form() {
+    assert_error(
+        "bridge_not_tcp.toml",
+        "12:1: bridge.params.connect: \"udp/10.0.0.5:7447\" is not a TCP endpoint; use tcp/IP:port, e.g. \"tcp/127.0.0.1:7447\" (TCP is the only transport this build has)",
     );
 }

@@ -177,7 +177,7 @@ fn the_t42_cells_unit_has_its_keys_and_passes_systemd_analyze() {
 
 #[test]
 fn the_sim_cells_unit_has_its_keys_and_passes_systemd_analyze() {
-    installs_and_verifies("sim-cell.toml", "deftgrip-sim-cell.service", "86", 10);
+    installs_and_verifies("sim-cell.toml", "deftgrip-sim-cell.service", "86", 11);
 }
 
 #[test]

@@ -230,12 +230,12 @@ fn watch_links(session: &zenoh::Session, counters: &Counters, cell: &str) {
 }
 
 fn sender(
-    session: zenoh::Session,
-    publishers: Vec<zenoh::pubsub::Publisher<'static>>,
-    status: zenoh::pubsub::Publisher<'static>,
-    queue: Receiver<Outgoing>,
-    counters: Arc<Counters>,
-    cell: String,
+    session: &zenoh::Session,
+    publishers: &[zenoh::pubsub::Publisher<'static>],
+    status: &zenoh::pubsub::Publisher<'static>,
+    queue: &Receiver<Outgoing>,
+    counters: &Counters,
+    cell: &str,
 ) {
     let mut next_status = 0u64;
     loop {
@@ -253,7 +253,7 @@ fn sender(
         let now = monotonic_ns();
         if now >= next_status {
             next_status = now + STATUS_EVERY_NS;
-            watch_links(&session, &counters, &cell);
+            watch_links(session, counters, cell);
             let s = serde_json::to_vec(&counters.status()).expect("the status serialises");
             let _ = status.put(s).wait();
         }
@@ -261,10 +261,10 @@ fn sender(
 }
 
 fn frame_thread(
-    publisher: zenoh::pubsub::Publisher<'static>,
-    queue: Receiver<PendingFrame>,
+    publisher: &zenoh::pubsub::Publisher<'static>,
+    queue: &Receiver<PendingFrame>,
     codec: ImageCodec,
-    counters: Arc<Counters>,
+    counters: &Counters,
 ) {
     let mut scratch = FrameScratch::default();
     let mut out = Vec::with_capacity(1 << 20);
@@ -353,7 +353,7 @@ impl Commands {
 
     fn serve(
         mut self,
-        queryable: zenoh::query::Queryable<
+        queryable: &zenoh::query::Queryable<
             zenoh::handlers::FifoChannelHandler<zenoh::query::Query>,
         >,
         stop: &AtomicBool,
@@ -572,7 +572,7 @@ fn run(ctx: &ProcessCtx) -> Result<(), RuntimeError> {
         threads.push(
             std::thread::Builder::new()
                 .name("bridge-send".into())
-                .spawn(move || sender(session, publishers, status, queue_rx, counters, cell))
+                .spawn(move || sender(&session, &publishers, &status, &queue_rx, &counters, &cell))
                 .map_err(|e| RuntimeError::Process(format!("cannot start the sender: {e}")))?,
         );
     }
@@ -582,7 +582,7 @@ fn run(ctx: &ProcessCtx) -> Result<(), RuntimeError> {
         threads.push(
             std::thread::Builder::new()
                 .name("bridge-frames".into())
-                .spawn(move || frame_thread(publisher, rx, frame_codec, counters))
+                .spawn(move || frame_thread(&publisher, &rx, frame_codec, &counters))
                 .map_err(|e| {
                     RuntimeError::Process(format!("cannot start the frame thread: {e}"))
                 })?,
@@ -607,7 +607,7 @@ fn run(ctx: &ProcessCtx) -> Result<(), RuntimeError> {
         threads.push(
             std::thread::Builder::new()
                 .name("bridge-ctl".into())
-                .spawn(move || commands.serve(ctl_queryable, &stop))
+                .spawn(move || commands.serve(&ctl_queryable, &stop))
                 .map_err(|e| {
                     RuntimeError::Process(format!("cannot start the command thread: {e}"))
                 })?,
