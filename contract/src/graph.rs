@@ -297,8 +297,11 @@ struct RawProcess {
     outputs: Vec<Spanned<String>>,
     #[serde(default)]
     input: Vec<RawInput>,
+    /// Not `Spanned`: a params table that exists only through a sub-table header
+    /// (`[process.params.safety]` with no `[process.params]`) has no span of its own, and toml
+    /// refuses to read it as one. Where the table is written is found in the source instead.
     #[serde(default)]
-    params: Option<Spanned<toml::Table>>,
+    params: Option<toml::Table>,
 }
 
 #[derive(Deserialize)]
@@ -324,6 +327,26 @@ struct RawChain {
 /// Environment variable that overrides the graph's prefix, so parallel tests and a second cell
 /// on the same PC never see each other's services.
 pub const PREFIX_ENV: &str = "DEFTGRIP_PREFIX";
+
+/// Where the params of the `[[process]]` entry at `entry` start: its first `[process.params…]`
+/// header (`[process.params]` or a sub-table's) before the next entry, which may come after
+/// its `[[process.input]]` tables (outside the entry's own span); the entry itself when there
+/// is none (inline `params = { … }`).
+fn params_header(source: &str, entry: Range<usize>) -> Range<usize> {
+    let rest = source.get(entry.start..).unwrap_or("");
+    let next = ["\n[[process]]", "\n[[chain]]"]
+        .iter()
+        .filter_map(|h| rest.get(1..).and_then(|r| r.find(h)).map(|i| i + 1))
+        .min()
+        .unwrap_or(rest.len());
+    let region = &rest[..next];
+    let start = region
+        .match_indices("[process.params")
+        .map(|(i, _)| i)
+        .find(|&i| i == 0 || region[..i].ends_with('\n'))
+        .map_or(entry.start, |i| entry.start + i);
+    start..entry.start + next
+}
 
 struct Ctx<'a> {
     path: &'a Path,
@@ -918,7 +941,7 @@ impl Graph {
             )?),
         };
         let (params, params_span) = match &rp.params {
-            Some(p) => (p.get_ref().clone(), p.span()),
+            Some(p) => (p.clone(), params_header(cx.source, sp.span())),
             None => (toml::Table::new(), sp.span()),
         };
         Ok(ProcessSpec {
@@ -1151,6 +1174,32 @@ on_miss = "warn"
         assert_eq!(e.key, "producer.params.count");
         assert_eq!(e.line, 14, "{e}");
         assert!(e.message.contains("expected u32"), "{e}");
+    }
+
+    #[test]
+    fn a_params_table_written_only_as_a_sub_table_is_read_and_located() {
+        // What toml writers emit for `params = { limits = { count = 3 } }`: no
+        // `[process.params]` header of its own.
+        let src = GOOD.replace(
+            "[process.params]\ncount = 100\n",
+            "[process.params.limits]\ncount = \"three\"\n",
+        );
+        let g = parse(&src).unwrap();
+        #[derive(Debug, Deserialize)]
+        #[allow(dead_code)]
+        struct Limits {
+            count: u32,
+        }
+        #[derive(Debug, Deserialize)]
+        #[allow(dead_code)]
+        struct P {
+            limits: Limits,
+        }
+        let e = g.params::<P>(&g.processes[0]).unwrap_err();
+        assert_eq!(e.key, "producer.params.limits.count");
+        assert_eq!(e.line, 14, "{e}");
+        let ok = parse(&src.replace("\"three\"", "3")).unwrap();
+        assert_eq!(ok.params::<P>(&ok.processes[0]).unwrap().limits.count, 3);
     }
 
     #[test]

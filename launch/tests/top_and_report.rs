@@ -208,13 +208,6 @@ fn report_of_a_one_pick_run_has_its_plots_and_numbers() {
         .find(|c| c["name"] == "slip response")
         .unwrap();
     let n = chain["latency_ms"]["v"].as_array().unwrap().len();
-    // The chain measures reactions to tactile samples: a pick whose egg rode the jerk out
-    // without a correction has none, and then neither count may claim any.
-    let corrected = pick["slips_corrected"].as_u64().unwrap_or(0) > 0;
-    assert!(
-        n > 0 || !corrected,
-        "corrections made but no chain latency kept"
-    );
     let summary: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(run_dir.join("summary.json")).unwrap())
             .unwrap();
@@ -224,6 +217,16 @@ fn report_of_a_one_pick_run_has_its_plots_and_numbers() {
         .iter()
         .find(|c| c["name"] == "slip response")
         .unwrap();
+    // The chain measures reactions to tactile samples: a pick whose egg rode the jerk out
+    // without a correction has none, and neither has one whose every correction answered
+    // vision (its origin is a frame's, not a sample's) — then the supervisor measured none
+    // either. When the supervisor measured some, the observer must have kept them too.
+    let corrected = pick["slips_corrected"].as_u64().unwrap_or(0) > 0;
+    assert!(
+        n > 0 || !corrected || sup["count"].as_u64() == Some(0),
+        "corrections made, the supervisor measured {} chain latencies, the observer kept none",
+        sup["count"]
+    );
     let line = md
         .lines()
         .find(|l| l.starts_with("| slip response |"))
