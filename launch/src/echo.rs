@@ -90,56 +90,39 @@ pub fn run_remote(
             break;
         };
         let clock = clocks.entry(i.cell().to_string()).or_default();
-        match &i {
+        clock.saw_incoming(&i);
+        let (cell, t, meta, local_ns) = match &i {
             Incoming::Message {
                 cell,
-                topic: t,
+                topic,
                 meta,
-                msg,
                 local_ns,
-            } => {
-                clock.saw(*local_ns, meta.sent_ns);
-                if *t != topic {
-                    continue;
-                }
-                let age_us = clock
-                    .cell_ns(*local_ns)
-                    .map_or(0, |now| now.saturating_sub(meta.stamp.origin_ns) / 1_000);
-                println!(
-                    "{cell} {} seq {} from node {} age {age_us} µs: {msg:?}",
-                    t.name, meta.stamp.seq, meta.stamp.source
-                );
+                ..
             }
-            Incoming::Frame {
+            | Incoming::Frame {
                 cell,
-                topic: t,
+                topic,
                 meta,
-                data,
                 local_ns,
-            } => {
-                clock.saw(*local_ns, meta.sent_ns);
-                if *t != topic {
-                    continue;
-                }
-                let age_us = clock
-                    .cell_ns(*local_ns)
-                    .map_or(0, |now| now.saturating_sub(meta.stamp.origin_ns) / 1_000);
-                println!(
-                    "{cell} {} seq {} from node {} age {age_us} µs: {} ({} bytes)",
-                    t.name,
-                    meta.stamp.seq,
-                    meta.stamp.source,
-                    meta.type_name,
-                    data.len()
-                );
-            }
-            Incoming::Status {
-                status, local_ns, ..
-            } => {
-                clock.saw(*local_ns, status.now_ns);
-                continue;
-            }
+                ..
+            } => (cell, topic, meta, *local_ns),
+            Incoming::Status { .. } => continue,
+        };
+        if *t != topic {
+            continue;
         }
+        let age_us = clock
+            .cell_ns(local_ns)
+            .map_or(0, |now| now.saturating_sub(meta.stamp.origin_ns) / 1_000);
+        let body = match &i {
+            Incoming::Frame { data, .. } => format!("{} ({} bytes)", meta.type_name, data.len()),
+            Incoming::Message { msg, .. } => format!("{msg:?}"),
+            Incoming::Status { .. } => continue,
+        };
+        println!(
+            "{cell} {} seq {} from node {} age {age_us} µs: {body}",
+            t.name, meta.stamp.seq, meta.stamp.source
+        );
         printed += 1;
     }
     if printed == 0 {

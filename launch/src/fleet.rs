@@ -47,7 +47,6 @@ struct CellView {
     clock: CellClock,
     phase: Option<String>,
     last_seen: Instant,
-    messages: u64,
     violations: u64,
     budget_misses: u64,
     last_miss_ns: Option<u64>,
@@ -67,7 +66,6 @@ impl CellView {
             clock: CellClock::default(),
             phase: None,
             last_seen: now,
-            messages: 0,
             violations: 0,
             budget_misses: 0,
             last_miss_ns: None,
@@ -127,12 +125,9 @@ impl Fleet {
             .entry(incoming.cell().to_string())
             .or_insert_with(|| CellView::new(now));
         view.last_seen = now;
-        view.messages += 1;
-        let (topic, meta, msg, local_ns) = match incoming {
-            Incoming::Status {
-                status, local_ns, ..
-            } => {
-                view.clock.saw(*local_ns, status.now_ns);
+        view.clock.saw_incoming(incoming);
+        let (topic, meta, msg) = match incoming {
+            Incoming::Status { status, .. } => {
                 view.status = Some(*status);
                 // Between transitions, the bridge's status says the phase.
                 if view.phase.is_none()
@@ -142,19 +137,11 @@ impl Fleet {
                 }
                 return;
             }
-            Incoming::Frame { meta, local_ns, .. } => {
-                view.clock.saw(*local_ns, meta.sent_ns);
-                return;
-            }
+            Incoming::Frame { .. } => return,
             Incoming::Message {
-                topic,
-                meta,
-                msg,
-                local_ns,
-                ..
-            } => (topic, meta, msg, *local_ns),
+                topic, meta, msg, ..
+            } => (topic, meta, msg),
         };
-        view.clock.saw(local_ns, meta.sent_ns);
         if let Some(p) = PhaseEvent::unwrap(msg)
             && let Ok(to) = shm_types::Phase::try_from(p.to)
         {

@@ -97,6 +97,18 @@ impl CellClock {
         self.offset_ns = Some(self.offset_ns.map_or(o, |p| p.min(o)));
     }
 
+    /// Something the station received: a message's or a frame's send time, or a status's.
+    pub fn saw_incoming(&mut self, i: &Incoming) {
+        match i {
+            Incoming::Message { meta, local_ns, .. } | Incoming::Frame { meta, local_ns, .. } => {
+                self.saw(*local_ns, meta.sent_ns);
+            }
+            Incoming::Status {
+                status, local_ns, ..
+            } => self.saw(*local_ns, status.now_ns),
+        }
+    }
+
     /// The cell's clock at station time `local_ns`, once a message came.
     pub fn cell_ns(&self, local_ns: u64) -> Option<u64> {
         let o = self.offset_ns?;

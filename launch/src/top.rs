@@ -22,6 +22,7 @@ use ratatui::style::{Color, Modifier, Style};
 use ratatui::text::Line;
 use ratatui::widgets::{Block, Cell, Paragraph, Row, Table};
 use runtime::graph::Graph;
+use runtime::spawn::cpu_ticks;
 use runtime::{Input, Node, monotonic_ns};
 use serde::Deserialize;
 use shm_types::service::{self, Topic};
@@ -705,18 +706,6 @@ fn running_run_dir(graph: &Graph) -> Option<PathBuf> {
     dirs.pop()
 }
 
-/// CPU time of a process, in clock ticks, from `/proc/<pid>/stat` (utime + stime).
-fn cpu_ticks(pid: u32) -> Option<u64> {
-    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
-    // Fields after the command name, which is in parentheses and may hold spaces: the state
-    // is field 3, utime field 14, stime field 15.
-    let (_, rest) = stat.rsplit_once(')')?;
-    let fields: Vec<&str> = rest.split_whitespace().collect();
-    let utime: u64 = fields.get(11)?.parse().ok()?;
-    let stime: u64 = fields.get(12)?.parse().ok()?;
-    Some(utime + stime)
-}
-
 /// The read-only subscribers that feed a [`Model`].
 struct Tap {
     _node: Node,
@@ -920,22 +909,10 @@ impl RemoteTap {
         let until = Instant::now() + INFO_TIMEOUT;
         while tap.clock.cell_ns(0).is_none() && Instant::now() < until {
             if let Some(i) = tap.station.recv(Duration::from_millis(100))? {
-                tap.saw(&i);
+                tap.clock.saw_incoming(&i);
             }
         }
         Ok((tap, graph))
-    }
-
-    fn saw(&mut self, i: &crate::remote::Incoming) {
-        use crate::remote::Incoming;
-        match i {
-            Incoming::Message { meta, local_ns, .. } | Incoming::Frame { meta, local_ns, .. } => {
-                self.clock.saw(*local_ns, meta.sent_ns);
-            }
-            Incoming::Status {
-                status, local_ns, ..
-            } => self.clock.saw(*local_ns, status.now_ns),
-        }
     }
 }
 
@@ -951,7 +928,7 @@ impl Feed for RemoteTap {
             if i.cell() != self.cell {
                 continue;
             }
-            self.saw(&i);
+            self.clock.saw_incoming(&i);
             match &i {
                 Incoming::Message {
                     topic, meta, msg, ..

@@ -26,6 +26,14 @@ pub fn repo_root() -> PathBuf {
         .to_path_buf()
 }
 
+/// A free TCP port on 127.0.0.1 (bound, read, released: a server binds it moments later).
+pub fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .map(|a| a.port())
+        .expect("an ephemeral port on 127.0.0.1")
+}
+
 /// A prefix no other test uses.
 pub fn unique_prefix(tag: &str) -> String {
     format!("{tag}_{}", std::process::id())

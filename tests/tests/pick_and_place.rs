@@ -7,7 +7,7 @@
 
 use std::process::Command;
 
-use deftgrip_tests::{bin, repo_root, sim_cell_variant, unique_prefix};
+use deftgrip_tests::{bin, free_port, repo_root, sim_cell_variant, unique_prefix};
 
 /// One realtime cell at a time: three graphs at once on a 2-core machine would starve each
 /// other's processes, which is not what these tests judge.
@@ -87,14 +87,6 @@ fn deftgrip_run_picks_two_boiled_eggs_without_dropping_or_damaging_them() {
     // The supervisor wrote its event log and summary into the same run folder.
     assert!(run_dir.join("events.jsonl").is_file());
     assert!(run_dir.join("summary.md").is_file());
-}
-
-/// A free TCP port on 127.0.0.1 (bound, read, released: the fake binds it moments later).
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .and_then(|l| l.local_addr())
-        .map(|a| a.port())
-        .expect("an ephemeral port on 127.0.0.1")
 }
 
 /// The simulated cell with its arm driven through `protocol`: the arm process talks to the

@@ -27,6 +27,7 @@ use bridge::keys::{self, Key};
 use bridge::wire;
 use clap::Parser;
 use perf::cell::{SlipRun, graphs_dir, slip_run};
+use runtime::spawn::cpu_ticks;
 use runtime::stats::{Latency, Percentiles};
 use runtime::{FrameInput, Input, Node, monotonic_ns};
 use serde::Serialize;
@@ -108,14 +109,6 @@ fn bridged(base: &Path, dir: &Path, endpoint: &str) -> Result<PathBuf, String> {
     let path = dir.join("slip-disturb-vision-bridged.toml");
     std::fs::write(&path, text).map_err(|e| format!("{}: {e}", path.display()))?;
     Ok(path)
-}
-
-/// CPU ticks (utime + stime) of `pid`.
-fn cpu_ticks(pid: u32) -> Option<u64> {
-    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
-    let (_, rest) = stat.rsplit_once(')')?;
-    let f: Vec<&str> = rest.split_whitespace().collect();
-    Some(f.get(11)?.parse::<u64>().ok()? + f.get(12)?.parse::<u64>().ok()?)
 }
 
 /// The pid of the bridge process of `graph`.

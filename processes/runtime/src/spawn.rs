@@ -228,6 +228,19 @@ impl Drop for Children {
     }
 }
 
+/// CPU time process `pid` has used, all its threads, in clock ticks (USER_HZ, 100 a second):
+/// utime + stime of `/proc/<pid>/stat`; `None` when it is gone.
+pub fn cpu_ticks(pid: u32) -> Option<u64> {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    // Fields after the command name, which is in parentheses and may hold spaces: the state
+    // is field 3, utime field 14, stime field 15.
+    let (_, rest) = stat.rsplit_once(')')?;
+    let fields: Vec<&str> = rest.split_whitespace().collect();
+    let utime: u64 = fields.get(11)?.parse().ok()?;
+    let stime: u64 = fields.get(12)?.parse().ok()?;
+    Some(utime + stime)
+}
+
 /// Sends `sig` to process `pid`; `false` when it does not exist.
 pub fn signal(pid: u32, sig: i32) -> bool {
     // SAFETY: kill has no memory-safety preconditions; a wrong pid only fails with ESRCH.
