@@ -18,15 +18,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
-use deftgrip_tests::{bin, repo_root, sim_cell_variant, unique_prefix};
-
-/// A free TCP port on 127.0.0.1.
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .and_then(|l| l.local_addr())
-        .map(|a| a.port())
-        .expect("an ephemeral port on 127.0.0.1")
-}
+use deftgrip_tests::{bin, free_port, repo_root, sim_cell_variant, unique_prefix};
 
 /// Picks of each cell: enough that the router's and the bridge's deaths below fall among them.
 const PICKS: usize = 3;
@@ -63,10 +55,45 @@ fn cell_graph(dir: &Path, cell: &str, endpoint: &str, key: Option<&Path>) -> Pat
         },
     );
     let mut graph: toml::Table = toml::from_str(&std::fs::read_to_string(&base).unwrap()).unwrap();
-    graph["process"]
-        .as_array_mut()
-        .unwrap()
-        .retain(|p| !matches!(p["kind"].as_str(), Some("recorder" | "live")));
+    // line-a senses by touch alone, without camera and vision: two full cells, a router and
+    // the station's tools on two cores stall the world's physics by a third of a second at
+    // times, which drops eggs that the bridge has nothing to do with. line-b keeps the camera,
+    // so frames cross the bridge.
+    let light = key.is_some();
+    let processes = graph["process"].as_array_mut().unwrap();
+    processes.retain(|p| {
+        let kind = p["kind"].as_str().unwrap_or_default();
+        let dropped =
+            matches!(kind, "recorder" | "live") || (light && matches!(kind, "camera" | "vision"));
+        !dropped
+    });
+    if light {
+        let published: Vec<String> = processes
+            .iter()
+            .filter_map(|p| p.get("outputs").and_then(|o| o.as_array()))
+            .flatten()
+            .filter_map(|o| o.as_str().map(String::from))
+            .collect();
+        for p in processes.iter_mut() {
+            let p = p.as_table_mut().unwrap();
+            if p["kind"].as_str() == Some("grasp") {
+                p["params"]
+                    .as_table_mut()
+                    .unwrap()
+                    .insert("sensing".into(), "tactile".into());
+            }
+            if let Some(inputs) = p.get_mut("input").and_then(|i| i.as_array_mut()) {
+                inputs.retain(|i| {
+                    let service = i["service"].as_str().unwrap_or_default();
+                    published.iter().any(|o| o == service) || service.starts_with("world/")
+                });
+            }
+        }
+        graph["chain"]
+            .as_array_mut()
+            .unwrap()
+            .retain(|c| c["from"].as_str() != Some("camera/frame"));
+    }
     let path = dir.join(format!("{cell}.toml"));
     std::fs::write(&path, toml::to_string(&graph).unwrap()).unwrap();
     path
@@ -209,6 +236,18 @@ fn assert_picks_held(run_dir: &Path, out: &Output) {
     }
 }
 
+/// Removes what the graphs under these prefixes left in shared memory, also when an assertion
+/// fails half-way.
+struct ShmCleanup(Vec<String>);
+
+impl Drop for ShmCleanup {
+    fn drop(&mut self) {
+        for prefix in &self.0 {
+            runtime::node::remove_graph_files(prefix);
+        }
+    }
+}
+
 #[test]
 fn two_cells_are_watched_recorded_and_commanded_from_a_station_through_a_router() {
     let dir = tempfile::tempdir().unwrap();
@@ -223,6 +262,7 @@ fn two_cells_are_watched_recorded_and_commanded_from_a_station_through_a_router(
     let graph_a = cell_graph(dir.path(), "line-a", &endpoint, Some(&key));
     let graph_b = cell_graph(dir.path(), "line-b", &endpoint, None);
     let (prefix_a, prefix_b) = (unique_prefix("zba"), unique_prefix("zbb"));
+    let _cleanup = ShmCleanup(vec![prefix_a.clone(), prefix_b.clone()]);
     let (run_a, run_b) = (dir.path().join("run-a"), dir.path().join("run-b"));
     let station = dir.path().join("station");
 
@@ -368,8 +408,6 @@ fn two_cells_are_watched_recorded_and_commanded_from_a_station_through_a_router(
     let out_b = finish(cell_b, Duration::from_secs(240));
     let _ = router_2.kill();
     let _ = router_2.wait();
-    runtime::node::remove_graph_files(&prefix_a);
-    runtime::node::remove_graph_files(&prefix_b);
     assert_picks_held(&run_a, &out_a);
     assert_picks_held(&run_b, &out_b);
     let events = std::fs::read_to_string(run_b.join("events.jsonl")).unwrap();
