@@ -123,6 +123,8 @@ impl<T: Message + ZeroCopySend> Tap for MessageTap<T> {
             let Some(msg) = self.input.receive(now)? else {
                 break;
             };
+            // Read after the message arrived: one published after `now` still comes later.
+            let received_ns = monotonic_ns();
             n += 1;
             counters.received.fetch_add(1, Ordering::Relaxed);
             if T::TYPE_NAME == PhaseEvent::TYPE_NAME {
@@ -134,7 +136,7 @@ impl<T: Message + ZeroCopySend> Tap for MessageTap<T> {
                 bytes: bytemuck::bytes_of(&msg).to_vec(),
                 type_name: T::TYPE_NAME,
                 stamp: StampJson::from(msg.stamp()),
-                received_ns: now,
+                received_ns,
             };
             // Never waits: a full queue (a slow or absent network) drops the message.
             if let Err(TrySendError::Full(_) | TrySendError::Disconnected(_)) =
@@ -161,10 +163,11 @@ struct FrameTap {
 impl Tap for FrameTap {
     fn drain(&mut self, _max: usize, counters: &Counters) -> Result<usize, RuntimeError> {
         self.input.clear_wakeups();
-        let now = monotonic_ns();
-        let Some(frame) = self.input.latest(now)? else {
+        let Some(frame) = self.input.latest(monotonic_ns())? else {
             return Ok(0);
         };
+        // Read after the frame arrived: one published after the check's clock still comes later.
+        let now = monotonic_ns();
         counters.received.fetch_add(1, Ordering::Relaxed);
         let Some((queue, interval)) = &self.frames else {
             return Ok(1);

@@ -78,12 +78,14 @@ impl<T: Recordable + ZeroCopySend> Tap for MessageTap<T> {
             let Some(msg) = self.input.receive(now)? else {
                 break;
             };
+            // Read after the message arrived: one published after `now` still comes later.
+            let received_ns = monotonic_ns();
             n += 1;
             stats.received(msg.stamp());
             // Encoded only while some client is subscribed to the channel.
             if self.channel.has_sinks() {
                 encode::encode(&msg, buf);
-                send(&self.channel, buf, now, stats);
+                send(&self.channel, buf, received_ns, stats);
             }
         }
         stats.rejected = self.input.counts().rejected_total();
@@ -303,6 +305,7 @@ impl Tap for FrameTap {
         let Some(frame) = self.input.latest(now)? else {
             return Ok(0);
         };
+        let received_ns = monotonic_ns();
         let header = *frame.user_header();
         stats.received(&header.stamp);
         self.count += 1;
@@ -313,7 +316,7 @@ impl Tap for FrameTap {
             stats.decimated += 1;
             return Ok(1);
         }
-        if self.encoder.submit(header, frame.payload(), now) {
+        if self.encoder.submit(header, frame.payload(), received_ns) {
             self.replaced += 1;
         }
         Ok(1)

@@ -101,11 +101,13 @@ impl<T: Recordable + iceoryx2::prelude::ZeroCopySend> Tap for MessageTap<T> {
                     break;
                 }
             };
+            // Read after the message arrived: one published after `now` still comes later.
+            let received_ns = monotonic_ns();
             n += 1;
             let stamp = *msg.stamp();
             stats.received(&stamp);
             encode::encode(&msg, &mut sink.buf);
-            sink.write(self.channel, stamp.seq, now, stamp.publish_ns);
+            sink.write(self.channel, stamp.seq, received_ns, stamp.publish_ns);
             stats.written += 1;
             stats.bytes += sink.buf.len() as u64;
         }
@@ -302,6 +304,7 @@ impl Tap for FrameTap {
                 return 0;
             }
         };
+        let received_ns = monotonic_ns();
         let header = *frame.user_header();
         stats.received(&header.stamp);
         self.count += 1;
@@ -311,13 +314,18 @@ impl Tap for FrameTap {
         }
         match &mut self.encoder {
             Some(enc) => {
-                enc.submit(header, frame.payload(), now);
+                enc.submit(header, frame.payload(), received_ns);
                 drop(frame);
             }
             None => {
                 encode::encode_frame(&header, frame.payload(), &mut sink.buf);
                 drop(frame);
-                sink.write(self.channel, header.stamp.seq, now, header.stamp.publish_ns);
+                sink.write(
+                    self.channel,
+                    header.stamp.seq,
+                    received_ns,
+                    header.stamp.publish_ns,
+                );
                 stats.written += 1;
                 stats.bytes += sink.buf.len() as u64;
             }
