@@ -307,7 +307,14 @@ impl Motion {
             }
             ArmCommandKind::Resume => {
                 self.frozen = false;
-                return Ok(self.leg.map(|l| self.request(&l)));
+                let Some(leg) = self.leg else {
+                    return Ok(None);
+                };
+                // The leg starts over from where the freeze stopped it: until the controller
+                // takes the move again it reports rest short of the target, which must read as
+                // "not started yet", not as "stopped by something else".
+                self.start(leg, now_ns);
+                return Ok(Some(self.request(&leg)));
             }
             ArmCommandKind::Run => {
                 if cmd.segment >= self.segments() {
@@ -842,6 +849,45 @@ mod tests {
         low.workspace_min_mm[2] = 50.0;
         let e = Motion::new(&t, &low).check_trajectory().unwrap_err();
         assert!(e.starts_with("the grasp pose P0:"), "{e}");
+    }
+
+    #[test]
+    fn after_a_resume_the_controller_at_rest_short_of_the_target_has_not_yet_taken_the_move() {
+        let (t, l) = trajectory();
+        let mut m = Motion::new(&t, &l);
+        let p0 = m.configured_poses()[0];
+        m.feedback(at(p0, ControllerMode::Ready, 1));
+        m.command(&cmd(ArmCommandKind::Run, 0, [0.0; 3]), 2)
+            .unwrap();
+        // Halfway down the approach when the freeze stops it.
+        let half = [300.0, 0.0, 70.0, 0.0, 0.0, 0.0];
+        m.feedback(at(half, ControllerMode::Moving, 3));
+        m.command(&cmd(ArmCommandKind::Freeze, 0, [0.0; 3]), 4)
+            .unwrap();
+        m.feedback(at(half, ControllerMode::Ready, 5));
+        let r = m
+            .command(&cmd(ArmCommandKind::Resume, 0, [0.0; 3]), 6)
+            .unwrap();
+        assert_eq!(target(r)[..3], [300.0, 0.0, 40.0]);
+        // Feedback sent before the controller acted on the resent move: still at rest there.
+        m.feedback(at(half, ControllerMode::Ready, 7));
+        let s = m.state(false).unwrap();
+        assert_eq!(
+            (s.mode, s.segment),
+            (ArmMode::Moving.code(), 0),
+            "the leg goes on"
+        );
+        m.feedback(at(
+            [300.0, 0.0, 55.0, 0.0, 0.0, 0.0],
+            ControllerMode::Moving,
+            8,
+        ));
+        m.feedback(at(
+            [300.0, 0.0, 40.1, 0.0, 0.0, 0.0],
+            ControllerMode::Ready,
+            9,
+        ));
+        assert_eq!(m.state(false).unwrap().mode, ArmMode::Done.code());
     }
 
     #[test]
