@@ -68,7 +68,11 @@ pub trait Message: Stamped + Finite + Copy + bytemuck::Pod + core::fmt::Debug + 
     fn unwrap(m: &AnyMessage) -> Option<Self>;
 }
 
-const CRC32C: crc::Crc<u32> = crc::Crc::<u32>::new(&crc::CRC_32_ISCSI);
+/// Slice-by-16 tables (16 KiB): a 176-byte tactile sample in tens of nanoseconds, where the
+/// crate's default one-table, byte-at-a-time loop took about 400 ns on the 2-core VM of
+/// `perf/results/` — twice per hop, sealed by the sender and checked by the receiver.
+const CRC32C: crc::Crc<u32, crc::Table<16>> =
+    crc::Crc::<u32, crc::Table<16>>::new(&crc::CRC_32_ISCSI);
 
 /// CRC-32C (Castagnoli) of a byte string, the checksum of every [`Sealed`] message.
 pub fn crc32c(bytes: &[u8]) -> u32 {
