@@ -26,6 +26,7 @@ use crate::raw::RawLink;
 use crate::report::{
     FrameBench, FrameSize, MemoryBench, MessageBench, Report, ResidentAt, Series, Target,
 };
+use crate::zlink::ZenohLink;
 use runtime::stats::{Latency, us};
 
 /// How much to measure.
@@ -68,6 +69,21 @@ impl Counts {
         warmup_messages: 500,
         warmup_frames: 20,
     };
+}
+
+/// How long a polling variant waits after an echo before its next ping.
+///
+/// The echo is visible to the main process as soon as the peer's `send` has published it, while
+/// the peer is still in the calls that follow (iceoryx2's notify, a datagram write, and the drain
+/// of its own wake-ups). A ping sent back to back would wait for them in the queue and measure
+/// the peer's bookkeeping, not the hop. Both polling variants, iceoryx2 and raw, wait the same.
+pub const POLL_GAP_NS: u64 = 10_000;
+
+/// Spins until [`POLL_GAP_NS`] after `since_ns`.
+fn settle(since_ns: u64) {
+    while monotonic_ns() < since_ns + POLL_GAP_NS {
+        core::hint::spin_loop();
+    }
 }
 
 /// Options of one run.
@@ -175,6 +191,7 @@ struct Pair {
     frame_index: u64,
     raw: RawLink,
     raw_seq: u32,
+    zenoh: ZenohLink,
     // Last, so the ports close before the node.
     node: Node,
 }
@@ -250,13 +267,17 @@ impl Pair {
         listener.set_nonblocking(true)?;
         let raw_path = crate::raw::path_for(prefix);
         let raw = RawLink::create(&raw_path)?;
+        let zenoh_endpoint = format!("tcp/127.0.0.1:{}", crate::zlink::free_tcp_port()?);
+        let zenoh = ZenohLink::main(prefix, &zenoh_endpoint)?;
         let mut cmd = Process::new(peer);
         cmd.arg("--prefix")
             .arg(prefix)
             .arg("--socket")
             .arg(&socket_path)
             .arg("--raw")
-            .arg(&raw_path);
+            .arg(&raw_path)
+            .arg("--zenoh")
+            .arg(&zenoh_endpoint);
         cmd.arg("--max-frame-bytes")
             .arg(FRAME_MAX_BYTES.to_string());
         if let Some(cpu) = peer_cpu {
@@ -315,6 +336,7 @@ impl Pair {
             frame_index: 0,
             raw,
             raw_seq: 0,
+            zenoh,
             node,
         };
         let ready = pair.control.line()?;
@@ -322,6 +344,15 @@ impl Pair {
             .strip_prefix("ready ")
             .ok_or_else(|| anyhow!("the peer said \"{ready}\" instead of ready"))?
             .to_string();
+        // The peer said ready once its pong publisher saw this subscriber; pings need the
+        // other way round.
+        let until = Instant::now() + Duration::from_secs(20);
+        while !pair.zenoh.matched() {
+            if Instant::now() > until {
+                bail!("the peer's zenoh subscriber was not seen within 20 s ({zenoh_endpoint})");
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
         Ok(pair)
     }
 
@@ -344,6 +375,7 @@ impl Pair {
             one_way.record(echo.stamp.origin_ns.saturating_sub(sent_ns));
             half.record((back_ns - sent_ns) / 2);
             self.pong.clear_wakeups();
+            settle(back_ns);
         }
         self.control.end(command)?;
         Ok(self.pong.counts().rejected_total() - rejected)
@@ -439,9 +471,38 @@ impl Pair {
             let back_ns = monotonic_ns();
             one_way.record(received_ns.saturating_sub(sent_ns));
             half.record((back_ns - sent_ns) / 2);
+            if spin {
+                settle(back_ns);
+            }
         }
         self.control.end(command)?;
         Ok(0)
+    }
+
+    /// Ping-pong over zenoh on loopback, blocking receives on both sides.
+    fn msg_zenoh(&mut self, n: u64, one_way: &mut Latency, half: &mut Latency) -> Result<u64> {
+        let command = Command::MsgZenoh { n };
+        self.control.begin(command)?;
+        let template = ping_template();
+        let mut bytes = [0u8; SAMPLE_BYTES];
+        let mut errors = 0;
+        for _ in 0..n {
+            let mut msg = template;
+            let sent_ns = monotonic_ns();
+            msg.stamp = Stamp::captured_at(sent_ns);
+            self.stamper.seal(&mut msg);
+            self.zenoh.send(bytemuck::bytes_of(&msg))?;
+            self.zenoh.receive(&mut bytes, Duration::from_secs(10))?;
+            let back_ns = monotonic_ns();
+            let echo: TactileSample = bytemuck::pod_read_unaligned(&bytes);
+            if !shm_types::Sealed::crc_ok(&echo) {
+                errors += 1;
+            }
+            one_way.record(echo.stamp.origin_ns.saturating_sub(sent_ns));
+            half.record((back_ns - sent_ns) / 2);
+        }
+        self.control.end(command)?;
+        Ok(errors)
     }
 
     /// Ping-pong over the Unix socket, blocking reads on both sides.
@@ -580,20 +641,21 @@ impl MessageSeries {
 }
 
 /// The variants of section 1, in the report's order: iceoryx2 polling and wake-up, the Unix
-/// socket, then the machine's limits for polling and wake-up.
-const MESSAGE_VARIANTS: usize = 5;
+/// socket, the machine's limits for polling and wake-up, then zenoh on loopback.
+const MESSAGE_VARIANTS: usize = 6;
 /// Indexes into [`MessageBench::variants`].
 const POLL: usize = 0;
 const WAKE: usize = 1;
 const UDS: usize = 2;
 const RAW_POLL: usize = 3;
 const RAW_WAKE: usize = 4;
+const ZENOH: usize = 5;
 
 /// Busy-polling messages per command under SCHED_FIFO: both processes spin at a realtime
 /// priority on the two CPUs of a small machine, so a round is cut into commands this long (a
 /// few tens of ms) with a pause between them in which both sleep and the rest of the machine
 /// runs.
-const FIFO_SPIN_CHUNK: u64 = 10_000;
+const FIFO_SPIN_CHUNK: u64 = 4_000;
 /// The pause between two such commands.
 const FIFO_PAUSE: Duration = Duration::from_millis(5);
 
@@ -620,6 +682,7 @@ fn run_messages(
         counts.uds,
         counts.poll,
         counts.wake,
+        counts.uds,
     ];
     // Warm-up, unrecorded.
     let (mut w1, mut w2) = (Latency::new(), Latency::new());
@@ -628,6 +691,7 @@ fn run_messages(
     pair.msg_uds(counts.warmup_messages, &mut w1, &mut w2)?;
     pair.msg_raw(counts.warmup_messages, true, &mut w1, &mut w2)?;
     pair.msg_raw(counts.warmup_messages, false, &mut w1, &mut w2)?;
+    pair.msg_zenoh(counts.warmup_messages, &mut w1, &mut w2)?;
     let rounds = u64::from(counts.rounds.max(1));
     let mut refused = None;
     'rounds: for round in 0..rounds {
@@ -660,7 +724,9 @@ fn run_messages(
                         WAKE => pair.msg_wake(m, &mut s.one_way, &mut s.half)?,
                         UDS => pair.msg_uds(m, &mut s.one_way, &mut s.half)?,
                         RAW_POLL => pair.msg_raw(m, true, &mut s.one_way, &mut s.half)?,
-                        _ => pair.msg_raw(m, false, &mut s.one_way, &mut s.half)?,
+                        RAW_WAKE => pair.msg_raw(m, false, &mut s.one_way, &mut s.half)?,
+                        ZENOH => pair.msg_zenoh(m, &mut s.one_way, &mut s.half)?,
+                        _ => unreachable!("message variant {v}"),
                     };
                     if chunk < n {
                         std::thread::sleep(FIFO_PAUSE);
@@ -682,13 +748,15 @@ fn run_messages(
         "Unix socket (baseline)",
         "raw polling (the machine's limit)",
         "raw futex wake-up (the machine's limit)",
+        "zenoh, TCP on loopback (peer)",
     ];
     let methods = [
-        "runtime::Output::send (stamp, CRC seal, loan, send, notify) → runtime::Input::receive (CRC, NaN, sequence checks) spun in a loop",
+        "runtime::Output::send (stamp, CRC seal, loan, send, notify) → runtime::Input::receive (CRC, NaN, sequence checks) spun in a loop; the next ping 10 µs after the echo, when the peer is spinning again",
         "the same ports; the receiver sleeps in an iceoryx2 WaitSet on the input's listener and wakes on the notification",
         "SOCK_STREAM Unix socket, same stamping, CRC seal and input checks, blocking read(2) on both sides",
-        "a sequence word and a stamp on one cache line of a page both processes map (/dev/shm), the receiver spinning on the word; no service, no checks",
+        "a sequence word and a stamp on one cache line of a page both processes map (/dev/shm), the receiver spinning on the word; no service, no checks; the next ping 10 µs after the echo, as for iceoryx2",
         "the same page; the sender stores the word and FUTEX_WAKEs it, the receiver sleeps in FUTEX_WAIT on it: one syscall each side and the scheduler's wake-up between",
+        "zenoh 1.10 peers, the main process listening on tcp/127.0.0.1, the peer connected (no router, no scouting); express publishers, CongestionControl::Block; same stamping, CRC seal and input checks; each side blocks on its subscriber's FIFO channel, woken by zenoh's receive threads (pinned with the process, but SCHED_OTHER in every row)",
     ];
     let bench = MessageBench {
         payload: format!(
@@ -708,7 +776,7 @@ fn run_messages(
                             "{}; both processes SCHED_FIFO {p} (switched between the halves of each round{})",
                             methods[v],
                             if v == POLL || v == RAW_POLL {
-                                ", spinning cut into 10 000-message commands with 5 ms pauses"
+                                ", spinning cut into 4 000-message commands with 5 ms pauses"
                             } else {
                                 ""
                             }
@@ -1028,6 +1096,63 @@ fn frame_targets(out: &mut Vec<Target>, frames: &FrameBench) {
     });
 }
 
+/// What running vision as a graph process costs against the same code in one loop: the rate of
+/// `vision/indexes` in the graph ÷ the loop's rate (goal ≥ 0.9: the shared-memory frame, the
+/// process and its executor take at most a tenth).
+fn vision_graph_target(g: &cell::VisionInGraph) -> Target {
+    const GOAL: f64 = 0.9;
+    let ratio = g.fps / g.single_process_fps.max(1e-9);
+    let met = ratio >= GOAL;
+    let stages_us: f64 = g.stage_us.iter().sum();
+    Target {
+        what: format!(
+            "vision inside the graph ÷ the single-process loop, {}×{} (rate of vision/indexes)",
+            g.width_px, g.height_px
+        ),
+        measured: if g.camera_fps > 0.0 {
+            format!(
+                "{ratio:.2} ({:.0} / {:.0} fps; the camera published {:.0} fps)",
+                g.fps, g.single_process_fps, g.camera_fps
+            )
+        } else {
+            format!("{ratio:.2} ({:.0} / {:.0} fps)", g.fps, g.single_process_fps)
+        },
+        goal: format!("≥ {GOAL}"),
+        met: Some(met),
+        margin: if met {
+            format!("{:.2} over", ratio - GOAL)
+        } else {
+            format!("by {:.2}", GOAL - ratio)
+        },
+        limit: (!met).then(|| {
+            let fed = g.camera_fps > 0.0 && g.fps >= 0.9 * g.camera_fps;
+            format!(
+                "{}; vision's own stages in the graph take {stages_us:.0} µs per frame ({:.0} fps were they \
+                 back to back), so it waits {:.0}% of the time",
+                if g.camera_fps <= 0.0 {
+                    "the camera's own rate is not in this report (measured before it was recorded)"
+                        .to_string()
+                } else if fed {
+                    format!(
+                        "the feed, not vision: the simulated camera published only {:.0} fps and vision took \
+                         {:.0}% of them, so the graph ran at the camera's rate",
+                        g.camera_fps,
+                        100.0 * g.fps / g.camera_fps
+                    )
+                } else {
+                    format!(
+                        "vision itself: the camera published {:.0} fps and vision took {:.0}% of them",
+                        g.camera_fps,
+                        100.0 * g.fps / g.camera_fps.max(1e-9)
+                    )
+                },
+                1e6 / stages_us.max(1.0),
+                (100.0 * (1.0 - g.fps * stages_us / 1e6)).max(0.0)
+            )
+        }),
+    }
+}
+
 fn cell_targets(vision: &VisionBench, slip: &SlipBench) -> Vec<Target> {
     let mut out = Vec::new();
     let small = vision.stages.iter().find(|v| v.width_px == 640);
@@ -1068,6 +1193,9 @@ fn cell_targets(vision: &VisionBench, slip: &SlipBench) -> Vec<Target> {
             limit: None,
         },
     });
+    if let Some(g) = &vision.in_graph {
+        out.push(vision_graph_target(g));
+    }
     let p99_goal = 25_000_000u64;
     for (label, with_vision) in [("without vision", false), ("with vision", true)] {
         let run = slip.runs.iter().find(|r| r.label.starts_with(label));

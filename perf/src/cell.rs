@@ -13,7 +13,7 @@ use anyhow::{Context, Result, anyhow};
 use runtime::graph::Graph;
 use runtime::rt::{self, RtRequest};
 use runtime::spawn::Children;
-use runtime::{Input, Node, monotonic_ns};
+use runtime::{FrameInput, Input, Node, monotonic_ns};
 use serde::{Deserialize, Serialize};
 use shm_types::{
     ActuatorState, CommandCause, GripCommand, Health, Phase, PhaseEvent, SlipState, TactileSample,

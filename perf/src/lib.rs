@@ -3,7 +3,7 @@
 //!
 //! - [`bench`] drives the two-process benchmarks from the main process (`deftgrip-bench`):
 //!   small messages over iceoryx2 busy-polling, iceoryx2 with WaitSet wake-ups and a Unix
-//!   socket, beside the machine's own limits — a futex wake-up and a polled cache line on a raw
+//!   socket and zenoh on loopback ([`zlink`]), beside the machine's own limits — a futex wake-up and a polled cache line on a raw
 //!   shared page ([`raw`]) — (§1); frames of 64 KiB, 1 MiB and 1280×1024×3 as an iceoryx2 loan, as a copy into
 //!   the loan (control), over a Unix socket and as a plain memcpy (§2); memory (§5).
 //! - [`peer`] is the other process (`deftgrip-bench-peer`), pinned to the other core.
@@ -30,3 +30,4 @@ pub mod protocol;
 #[allow(unsafe_code)]
 pub mod raw;
 pub mod report;
+pub mod zlink;

@@ -25,6 +25,7 @@ use crate::link::{
 };
 use crate::protocol::Command;
 use crate::raw::RawLink;
+use crate::zlink::ZenohLink;
 
 /// Where the peer connects and runs.
 #[derive(Debug, Clone)]
@@ -41,7 +42,12 @@ pub struct PeerArgs {
     pub max_frame_bytes: usize,
     /// The raw shared page the main process created ([`crate::raw`]).
     pub raw: PathBuf,
+    /// The zenoh endpoint the main process listens on ([`crate::zlink`]).
+    pub zenoh: String,
 }
+
+/// The longest a zenoh echo may take before the round is given up.
+const ZENOH_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(10);
 
 struct Peer<'a> {
     ping: &'a Input<TactileSample>,
@@ -50,9 +56,11 @@ struct Peer<'a> {
     uds: UnixStream,
     buffer: Vec<u8>,
     uds_check: InputCheck,
+    zenoh_check: InputCheck,
     raw: RawLink,
     /// The last ping sequence seen on the raw page.
     raw_last: u32,
+    zenoh: ZenohLink,
 }
 
 /// Runs the peer until `quit` or the end of its standard input.
@@ -84,9 +92,23 @@ pub fn run(args: &PeerArgs) -> Result<()> {
         uds,
         buffer: vec![0u8; HEADER_BYTES + args.max_frame_bytes],
         uds_check: InputCheck::new(None),
+        zenoh_check: InputCheck::new(None),
         raw: RawLink::open(&args.raw)?,
         raw_last: 0,
+        // Opened after the pinning above: zenoh's threads inherit the peer's CPU.
+        zenoh: ZenohLink::peer(&args.prefix, &args.zenoh)?,
     };
+    // Ready once the pongs would reach the main process's subscriber.
+    let until = std::time::Instant::now() + ZENOH_TIMEOUT;
+    while !peer.zenoh.matched() {
+        if std::time::Instant::now() > until {
+            bail!(
+                "the benchmark's zenoh subscriber was not seen within 10 s ({})",
+                args.zenoh
+            );
+        }
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
     let mut out = std::io::stdout().lock();
     writeln!(out, "ready {grant}")?;
     out.flush()?;
@@ -98,6 +120,7 @@ pub fn run(args: &PeerArgs) -> Result<()> {
             Command::MsgPoll { n } => peer.echo_polling(n),
             Command::MsgWake { n } => peer.echo_waking(&waitset, n),
             Command::MsgUds { n } => peer.echo_socket(n),
+            Command::MsgZenoh { n } => peer.echo_zenoh(n),
             Command::FrameLoan { len, n } => peer.ack_loans(len, n),
             Command::FrameUds { len, n } => peer.ack_socket_frames(len, n),
             Command::RawWake { n } => {
@@ -219,6 +242,29 @@ impl Peer<'_> {
             self.uds
                 .write_all(bytemuck::bytes_of(&echo))
                 .context("writing an echo to the Unix socket")?;
+        }
+        Ok(())
+    }
+
+    fn echo_zenoh(&mut self, n: u64) -> Result<()> {
+        let mut bytes = [0u8; SAMPLE_BYTES];
+        for _ in 0..n {
+            self.zenoh.receive(&mut bytes, ZENOH_TIMEOUT)?;
+            let received_ns = monotonic_ns();
+            let msg: TactileSample = bytemuck::pod_read_unaligned(&bytes);
+            if self.zenoh_check.check(&msg, received_ns).is_err() {
+                bail!(
+                    "a ping over zenoh failed its checks: {:?}",
+                    self.zenoh_check.counts()
+                );
+            }
+            let mut echo = msg;
+            echo.stamp = Stamp::captured_at(received_ns);
+            // Same stamping and CRC work as the iceoryx2 echo.
+            echo.stamp.seq = msg.stamp.seq;
+            echo.stamp.publish_ns = monotonic_ns();
+            shm_types::Sealed::seal(&mut echo);
+            self.zenoh.send(bytemuck::bytes_of(&echo))?;
         }
         Ok(())
     }

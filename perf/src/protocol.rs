@@ -1,6 +1,7 @@
 //! The control line protocol between `deftgrip-bench` and its peer process, over the peer's
 //! standard input (commands) and standard output (`ready`, `done`, `error …`). Control lines
-//! only frame each round; the measured traffic goes over iceoryx2 or the Unix socket.
+//! only frame each round; the measured traffic goes over iceoryx2, the Unix socket, the raw
+//! page or zenoh.
 
 use std::fmt;
 
@@ -49,6 +50,11 @@ pub enum Command {
         /// Messages.
         n: u64,
     },
+    /// Echo `n` pings over zenoh (TCP on loopback, [`crate::zlink`]), blocking receives.
+    MsgZenoh {
+        /// Messages.
+        n: u64,
+    },
     /// Switch to SCHED_FIFO at `priority`, or to SCHED_OTHER with 0; answers `done` only when
     /// granted.
     Policy {
@@ -69,6 +75,7 @@ impl fmt::Display for Command {
             Command::FrameUds { len, n } => write!(f, "frame-uds {len} {n}"),
             Command::RawWake { n } => write!(f, "raw-wake {n}"),
             Command::RawPoll { n } => write!(f, "raw-poll {n}"),
+            Command::MsgZenoh { n } => write!(f, "msg-zenoh {n}"),
             Command::Policy { priority } => write!(f, "policy {priority}"),
             Command::Quit => write!(f, "quit"),
         }
@@ -107,12 +114,13 @@ impl Command {
             })),
             Some("raw-wake") => expect(2).and(Ok(Command::RawWake { n: num(1)? })),
             Some("raw-poll") => expect(2).and(Ok(Command::RawPoll { n: num(1)? })),
+            Some("msg-zenoh") => expect(2).and(Ok(Command::MsgZenoh { n: num(1)? })),
             Some("policy") => expect(2).and(Ok(Command::Policy {
                 priority: num(1)? as u32,
             })),
             Some("quit") => expect(1).and(Ok(Command::Quit)),
             _ => Err(format!(
-                "unknown command \"{line}\" (accepted: msg-poll N, msg-wake N, msg-uds N, raw-wake N, raw-poll N, policy PRIORITY, frame-loan LEN N, frame-uds LEN N, quit)"
+                "unknown command \"{line}\" (accepted: msg-poll N, msg-wake N, msg-uds N, raw-wake N, raw-poll N, msg-zenoh N, policy PRIORITY, frame-loan LEN N, frame-uds LEN N, quit)"
             )),
         }
     }
@@ -135,6 +143,7 @@ mod tests {
             Command::FrameUds { len: 65_536, n: 2 },
             Command::RawWake { n: 9 },
             Command::RawPoll { n: 11 },
+            Command::MsgZenoh { n: 13 },
             Command::Policy { priority: 84 },
             Command::Policy { priority: 0 },
             Command::Quit,

@@ -394,17 +394,24 @@ impl Report {
             let _ = writeln!(
                 o,
                 "\nInside the graph (`{}`: world and camera (sim) on CPU 0, vision on CPU 1, the camera asking \
-                 for more frames than vision takes, so the rate of `vision/indexes` is vision's own), {:.0} s \
-                 after a 3 s warm-up, against the same code in this process's loop right after:\n",
+                 for more frames than vision takes), {:.0} s after a 3 s warm-up, against the same code in this \
+                 process's loop right after, and the rate the camera published at in the same window (its \
+                 sequence numbers): vision in the graph cannot be faster than its camera:\n",
                 g.graph, g.seconds
             );
             let _ = writeln!(
                 o,
                 "| where | size | fps | frames |\n|---|---|---:|---:|\n\
                  | in the graph (`vision/indexes` rate) | {w}×{h} | {:.0} | {} |\n\
+                 | the camera in the graph (`camera/frame` rate) | {w}×{h} | {} | |\n\
                  | single-process loop | {w}×{h} | {:.0} | 300 |",
                 g.fps,
                 g.indexes,
+                if g.camera_fps > 0.0 {
+                    format!("{:.0}", g.camera_fps)
+                } else {
+                    "not measured".into()
+                },
                 g.single_process_fps,
                 w = g.width_px,
                 h = g.height_px

@@ -319,10 +319,7 @@ fn run(args: &Args) -> Result<PathBuf, String> {
     } else {
         (args.rounds.max(1), args.seconds.max(10))
     };
-    let port = std::net::TcpListener::bind("127.0.0.1:0")
-        .and_then(|l| l.local_addr())
-        .map_err(|e| e.to_string())?
-        .port();
+    let port = perf::zlink::free_tcp_port().map_err(|e| format!("{e:#}"))?;
     let endpoint = format!("tcp/127.0.0.1:{port}");
     let mut router = bridge::session::config(&bridge::session::Options {
         mode: bridge::Mode::Peer,

@@ -27,6 +27,9 @@ struct Args {
     /// The raw shared page the benchmark created.
     #[arg(long)]
     raw: PathBuf,
+    /// The zenoh endpoint the benchmark listens on.
+    #[arg(long)]
+    zenoh: String,
 }
 
 fn main() -> ExitCode {
@@ -38,6 +41,7 @@ fn main() -> ExitCode {
         socket: args.socket,
         max_frame_bytes: args.max_frame_bytes,
         raw: args.raw,
+        zenoh: args.zenoh,
     };
     match perf::peer::run(&peer) {
         Ok(()) => ExitCode::SUCCESS,

@@ -46,6 +46,10 @@ pub struct VisionInGraph {
     pub frame_to_indexes: Percentiles,
     /// The same code in this process's loop at the same size, right after (fps).
     pub single_process_fps: f64,
+    /// Frames the camera published in the window, per second (its sequence numbers: a frame
+    /// this observer did not see still counts). Vision cannot go faster than this.
+    #[serde(default)]
+    pub camera_fps: f64,
 }
 
 /// Section 3.
@@ -97,6 +101,9 @@ pub fn vision_in_graph(path: &Path, warm_up: Duration, seconds: Duration) -> Res
         Input::new(&node, service::VISION_INDEXES, None).map_err(|e| anyhow!("{e}"))?;
     let health: Input<Health> =
         Input::new(&node, service::HEALTH, None).map_err(|e| anyhow!("{e}"))?;
+    let frames = FrameInput::new(&node, service::CAMERA_FRAME, None).map_err(|e| anyhow!("{e}"))?;
+    // The camera's first and last sequence numbers seen in the window.
+    let mut camera_seq: Option<(u64, u64)> = None;
     let begin = Instant::now();
     let mut latency = Latency::new();
     let mut count = 0u64;
@@ -126,10 +133,17 @@ pub fn vision_in_graph(path: &Path, warm_up: Duration, seconds: Duration) -> Res
                 }
             }
         }
+        if let Some(f) = frames.latest(now).map_err(|e| anyhow!("{e}"))?
+            && measuring
+        {
+            let seq = f.user_header().stamp.seq;
+            camera_seq = Some(camera_seq.map_or((seq, seq), |(first, _)| (first, seq)));
+        }
         started.check_running()?;
         std::thread::sleep(Duration::from_millis(1));
     }
     let secs = window_start.map_or(0.0, |s| s.elapsed().as_secs_f64());
+    drop(frames);
     drop(indexes);
     drop(health);
     drop(node);
@@ -146,5 +160,6 @@ pub fn vision_in_graph(path: &Path, warm_up: Duration, seconds: Duration) -> Res
         stage_us: sums.iter().map(|s| s / reports.max(1) as f64).collect(),
         frame_to_indexes: latency.percentiles(),
         single_process_fps: single.fps,
+        camera_fps: camera_seq.map_or(0.0, |(first, last)| (last - first) as f64 / secs.max(1e-9)),
     })
 }
