@@ -110,27 +110,29 @@ fn the_machines_limits_are_measured_beside_iceoryx2_and_set_its_ratios() {
         .iter()
         .map(|s| s.name.as_str())
         .collect();
-    // SCHED_OTHER's five, then SCHED_FIFO's five where the machine grants it (a note says
+    // SCHED_OTHER's six, then SCHED_FIFO's six where the machine grants it (a note says
     // which).
-    let fifo = names.len() == 10;
-    assert!(names.len() == 5 || fifo, "{names:?}");
+    let fifo = names.len() == 12;
+    assert!(names.len() == 6 || fifo, "{names:?}");
     let granted = report.notes.iter().any(|n| n.contains("granted to both"));
     assert_eq!(fifo, granted, "{:?}", report.notes);
     assert!(
-        names[5..].iter().all(|n| n.ends_with(", SCHED_FIFO 84")),
+        names[6..].iter().all(|n| n.ends_with(", SCHED_FIFO 84")),
         "{names:?}"
     );
-    // Each limit gets as many messages as the iceoryx2 variant it bounds, and all arrive.
+    assert!(names[5].starts_with("zenoh"), "{names:?}");
+    // Each limit gets as many messages as the iceoryx2 variant it bounds, zenoh as many as the
+    // Unix socket, and all arrive.
     let counts: Vec<u64> = report
         .messages
         .variants
         .iter()
         .map(|s| s.one_way.count)
         .collect();
-    let five = [3_000, 300, 300, 3_000, 300];
-    assert_eq!(&counts[..5], &five, "{names:?}");
+    let six = [3_000, 300, 300, 3_000, 300, 300];
+    assert_eq!(&counts[..6], &six, "{names:?}");
     if fifo {
-        assert_eq!(&counts[5..], &five, "{names:?}");
+        assert_eq!(&counts[6..], &six, "{names:?}");
     }
     assert!(report.messages.variants.iter().all(|s| s.errors == 0));
     let ratios: Vec<&str> = report
