@@ -71,6 +71,36 @@ impl Counts {
     };
 }
 
+/// `n` pings over a byte link that is not iceoryx2 (the Unix socket, zenoh): each stamped and
+/// sealed as iceoryx2's are, handed to `exchange` with room for the echo, whose CRC is checked.
+/// Returns the echoes that failed it.
+fn byte_ping_pong(
+    stamper: &mut SocketStamper,
+    n: u64,
+    one_way: &mut Latency,
+    half: &mut Latency,
+    mut exchange: impl FnMut(&[u8], &mut [u8]) -> Result<()>,
+) -> Result<u64> {
+    let template = ping_template();
+    let mut bytes = [0u8; SAMPLE_BYTES];
+    let mut errors = 0;
+    for _ in 0..n {
+        let mut msg = template;
+        let sent_ns = monotonic_ns();
+        msg.stamp = Stamp::captured_at(sent_ns);
+        stamper.seal(&mut msg);
+        exchange(bytemuck::bytes_of(&msg), &mut bytes)?;
+        let back_ns = monotonic_ns();
+        let echo: TactileSample = bytemuck::pod_read_unaligned(&bytes);
+        if !shm_types::Sealed::crc_ok(&echo) {
+            errors += 1;
+        }
+        one_way.record(echo.stamp.origin_ns.saturating_sub(sent_ns));
+        half.record((back_ns - sent_ns) / 2);
+    }
+    Ok(errors)
+}
+
 /// How long a polling variant waits after an echo before its next ping.
 ///
 /// The echo is visible to the main process as soon as the peer's `send` has published it, while
@@ -483,24 +513,11 @@ impl Pair {
     fn msg_zenoh(&mut self, n: u64, one_way: &mut Latency, half: &mut Latency) -> Result<u64> {
         let command = Command::MsgZenoh { n };
         self.control.begin(command)?;
-        let template = ping_template();
-        let mut bytes = [0u8; SAMPLE_BYTES];
-        let mut errors = 0;
-        for _ in 0..n {
-            let mut msg = template;
-            let sent_ns = monotonic_ns();
-            msg.stamp = Stamp::captured_at(sent_ns);
-            self.stamper.seal(&mut msg);
-            self.zenoh.send(bytemuck::bytes_of(&msg))?;
-            self.zenoh.receive(&mut bytes, Duration::from_secs(10))?;
-            let back_ns = monotonic_ns();
-            let echo: TactileSample = bytemuck::pod_read_unaligned(&bytes);
-            if !shm_types::Sealed::crc_ok(&echo) {
-                errors += 1;
-            }
-            one_way.record(echo.stamp.origin_ns.saturating_sub(sent_ns));
-            half.record((back_ns - sent_ns) / 2);
-        }
+        let zenoh = &self.zenoh;
+        let errors = byte_ping_pong(&mut self.stamper, n, one_way, half, |ping, echo| {
+            zenoh.send(ping)?;
+            zenoh.receive(echo, Duration::from_secs(10))
+        })?;
         self.control.end(command)?;
         Ok(errors)
     }
@@ -510,24 +527,12 @@ impl Pair {
         use std::io::Read;
         let command = Command::MsgUds { n };
         self.control.begin(command)?;
-        let template = ping_template();
-        let mut bytes = [0u8; SAMPLE_BYTES];
-        let mut errors = 0;
-        for _ in 0..n {
-            let mut msg = template;
-            let sent_ns = monotonic_ns();
-            msg.stamp = Stamp::captured_at(sent_ns);
-            self.stamper.seal(&mut msg);
-            self.uds.write_all(bytemuck::bytes_of(&msg))?;
-            self.uds.read_exact(&mut bytes)?;
-            let back_ns = monotonic_ns();
-            let echo: TactileSample = bytemuck::pod_read_unaligned(&bytes);
-            if !shm_types::Sealed::crc_ok(&echo) {
-                errors += 1;
-            }
-            one_way.record(echo.stamp.origin_ns.saturating_sub(sent_ns));
-            half.record((back_ns - sent_ns) / 2);
-        }
+        let mut uds = &self.uds;
+        let errors = byte_ping_pong(&mut self.stamper, n, one_way, half, |ping, echo| {
+            uds.write_all(ping)?;
+            uds.read_exact(echo)?;
+            Ok(())
+        })?;
         self.control.end(command)?;
         Ok(errors)
     }

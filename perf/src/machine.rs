@@ -50,6 +50,17 @@ impl Machine {
             Some(v) => format!("{vm}; systemd-detect-virt: {v}"),
         }
     }
+
+    /// One line for a report's header: cores, CPU, virtualisation and the load at the start.
+    pub fn summary(&self) -> String {
+        format!(
+            "{} cores, {}, {}, load {}",
+            self.cores,
+            self.cpu_model,
+            self.virtualisation(),
+            self.load_at_start
+        )
+    }
 }
 
 fn read_trimmed(path: &str) -> String {
@@ -119,6 +130,14 @@ pub fn civil_date(unix_s: u64) -> (i64, u32, u32) {
     let month = if mp < 10 { mp + 3 } else { mp - 9 } as u32;
     let year = yoe + era * 400 + i64::from(month <= 2);
     (year, month, day)
+}
+
+/// Today's `YYYY-MM-DD` (UTC).
+pub fn today() -> String {
+    let unix_s = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_secs());
+    iso_date(unix_s)
 }
 
 /// `YYYY-MM-DD` (UTC) of `unix_s`.

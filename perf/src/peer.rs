@@ -154,6 +154,34 @@ pub fn run(args: &PeerArgs) -> Result<()> {
     Ok(())
 }
 
+/// Echoes `n` pings over a byte link that is not iceoryx2 (`how` it is named in errors): each
+/// passes the same input checks as an iceoryx2 ping, and its echo gets the same stamping and CRC
+/// seal as the iceoryx2 echo.
+fn echo_bytes(
+    check: &mut InputCheck,
+    how: &str,
+    n: u64,
+    mut receive: impl FnMut(&mut [u8]) -> Result<()>,
+    mut send: impl FnMut(&[u8]) -> Result<()>,
+) -> Result<()> {
+    let mut bytes = [0u8; SAMPLE_BYTES];
+    for _ in 0..n {
+        receive(&mut bytes)?;
+        let received_ns = monotonic_ns();
+        let msg: TactileSample = bytemuck::pod_read_unaligned(&bytes);
+        if check.check(&msg, received_ns).is_err() {
+            bail!("a ping {how} failed its checks: {:?}", check.counts());
+        }
+        let mut echo = msg;
+        echo.stamp = Stamp::captured_at(received_ns);
+        echo.stamp.seq = msg.stamp.seq;
+        echo.stamp.publish_ns = monotonic_ns();
+        shm_types::Sealed::seal(&mut echo);
+        send(bytemuck::bytes_of(&echo))?;
+    }
+    Ok(())
+}
+
 /// The peer's half of a policy switch ([`Command::Policy`]): granted, or an error naming why.
 fn switch_policy(cpu: Option<usize>, priority: u32) -> Result<()> {
     let grant = rt::apply(
@@ -220,53 +248,33 @@ impl Peer<'_> {
 
     fn echo_socket(&mut self, n: u64) -> Result<()> {
         self.uds.set_nonblocking(false)?;
-        let mut bytes = [0u8; SAMPLE_BYTES];
-        for _ in 0..n {
-            self.uds
-                .read_exact(&mut bytes)
-                .context("reading a ping from the Unix socket")?;
-            let received_ns = monotonic_ns();
-            let msg: TactileSample = bytemuck::pod_read_unaligned(&bytes);
-            if self.uds_check.check(&msg, received_ns).is_err() {
-                bail!(
-                    "a ping on the Unix socket failed its checks: {:?}",
-                    self.uds_check.counts()
-                );
-            }
-            let mut echo = msg;
-            echo.stamp = Stamp::captured_at(received_ns);
-            // Same stamping and CRC work as the iceoryx2 echo.
-            echo.stamp.seq = msg.stamp.seq;
-            echo.stamp.publish_ns = monotonic_ns();
-            shm_types::Sealed::seal(&mut echo);
-            self.uds
-                .write_all(bytemuck::bytes_of(&echo))
-                .context("writing an echo to the Unix socket")?;
-        }
-        Ok(())
+        let uds = &self.uds;
+        echo_bytes(
+            &mut self.uds_check,
+            "on the Unix socket",
+            n,
+            |bytes| {
+                (&mut &*uds)
+                    .read_exact(bytes)
+                    .context("reading a ping from the Unix socket")
+            },
+            |echo| {
+                (&mut &*uds)
+                    .write_all(echo)
+                    .context("writing an echo to the Unix socket")
+            },
+        )
     }
 
     fn echo_zenoh(&mut self, n: u64) -> Result<()> {
-        let mut bytes = [0u8; SAMPLE_BYTES];
-        for _ in 0..n {
-            self.zenoh.receive(&mut bytes, ZENOH_TIMEOUT)?;
-            let received_ns = monotonic_ns();
-            let msg: TactileSample = bytemuck::pod_read_unaligned(&bytes);
-            if self.zenoh_check.check(&msg, received_ns).is_err() {
-                bail!(
-                    "a ping over zenoh failed its checks: {:?}",
-                    self.zenoh_check.counts()
-                );
-            }
-            let mut echo = msg;
-            echo.stamp = Stamp::captured_at(received_ns);
-            // Same stamping and CRC work as the iceoryx2 echo.
-            echo.stamp.seq = msg.stamp.seq;
-            echo.stamp.publish_ns = monotonic_ns();
-            shm_types::Sealed::seal(&mut echo);
-            self.zenoh.send(bytemuck::bytes_of(&echo))?;
-        }
-        Ok(())
+        let zenoh = &self.zenoh;
+        echo_bytes(
+            &mut self.zenoh_check,
+            "over zenoh",
+            n,
+            |bytes| zenoh.receive(bytes, ZENOH_TIMEOUT),
+            |echo| zenoh.send(echo),
+        )
     }
 
     fn ack(&mut self, received_ns: u64, intact: bool) -> Result<()> {

@@ -313,19 +313,9 @@ fn run(args: &Args) -> Result<PathBuf, String> {
     let loopback = loopback_round_trip(args.reps)?;
     let mg400 = measure("mg400", args.reps)?;
     let ur = measure("ur", args.reps)?;
-    let m = perf::machine::Machine::probe();
-    let unix_s = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0, |d| d.as_secs());
     let report = Report {
-        date: perf::machine::iso_date(unix_s),
-        machine: format!(
-            "{} cores, {}, {}, load {}",
-            m.cores,
-            m.cpu_model,
-            m.virtualisation(),
-            m.load_at_start
-        ),
+        date: perf::machine::today(),
+        machine: perf::machine::Machine::probe().summary(),
         reps: args.reps,
         loopback_round_trip: loopback,
         mg400,

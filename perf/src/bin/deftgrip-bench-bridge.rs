@@ -376,19 +376,9 @@ fn run(args: &Args) -> Result<PathBuf, String> {
     let _ = station.close().wait();
     let _ = router.close().wait();
     let _ = std::fs::remove_dir_all(&dir);
-    let m = perf::machine::Machine::probe();
-    let unix_s = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0, |d| d.as_secs());
     let report = Report {
-        date: perf::machine::iso_date(unix_s),
-        machine: format!(
-            "{} cores, {}, {}, load {}",
-            m.cores,
-            m.cpu_model,
-            m.virtualisation(),
-            m.load_at_start
-        ),
+        date: perf::machine::today(),
+        machine: perf::machine::Machine::probe().summary(),
         command: std::env::args().collect::<Vec<_>>().join(" "),
         graph: base.display().to_string(),
         seconds_per_run: seconds,
