@@ -14,6 +14,9 @@ use iceoryx2::service::builder::event::EventOpenOrCreateError;
 use iceoryx2::service::builder::publish_subscribe::{
     PublishSubscribeCreateError, PublishSubscribeOpenError, PublishSubscribeOpenOrCreateError,
 };
+use iceoryx2::service::builder::request_response::{
+    RequestResponseCreateError, RequestResponseOpenError, RequestResponseOpenOrCreateError,
+};
 use shm_types::service::{Payload, Topic};
 use shm_types::{FrameHeader, Message, RejectReason, Stamp};
 
@@ -72,6 +75,16 @@ impl HangsInCreation for EventOpenOrCreateError {
     }
 }
 
+impl HangsInCreation for RequestResponseOpenOrCreateError {
+    fn hangs_in_creation(&self) -> bool {
+        matches!(
+            self,
+            Self::RequestResponseOpenError(RequestResponseOpenError::HangsInCreation)
+                | Self::RequestResponseCreateError(RequestResponseCreateError::HangsInCreation)
+        )
+    }
+}
+
 /// How often an open that failed with `HangsInCreation` is tried again (see [`open_retrying`]).
 pub const OPEN_RETRIES: u32 = 3;
 
@@ -86,7 +99,7 @@ pub const OPEN_RETRIES: u32 = 3;
 /// is never touched. Start-up only: the wait and the removal are not for a hot path.
 pub fn open_retrying<S, E: HangsInCreation>(
     node: &Node,
-    topic: &Topic,
+    service: &str,
     mut open: impl FnMut() -> Result<S, E>,
 ) -> Result<S, E> {
     let mut tries = 0;
@@ -98,8 +111,7 @@ pub fn open_retrying<S, E: HangsInCreation>(
                 let timeout = crate::node::creation_timeout(node.prefix());
                 let removed = crate::node::remove_unfinished_services(node.prefix(), timeout);
                 tracing::warn!(
-                    "service {}: hangs in creation (its creator was killed half-way); removed {removed} unfinished service(s), trying again",
-                    shm_types::service::full_name(node.prefix(), topic)
+                    "service {service}: hangs in creation (its creator was killed half-way); removed {removed} unfinished service(s), trying again"
                 );
             }
             Err(e) => return Err(e),
@@ -112,7 +124,7 @@ fn events(
     topic: &Topic,
 ) -> Result<iceoryx2::service::port_factory::event::PortFactory<Ipc>, OpenError> {
     let name = node.service_name(topic)?;
-    open_retrying(node, topic, || {
+    open_retrying(node, &full(node, topic), || {
         node.iceoryx()
             .service_builder(&name)
             .event()
@@ -158,7 +170,7 @@ fn pubsub<T: Message + ZeroCopySend>(
     topic: &Topic,
 ) -> Result<PubSubFactory<T>, OpenError> {
     let name = node.service_name(topic)?;
-    open_retrying(node, topic, || {
+    open_retrying(node, &full(node, topic), || {
         node.iceoryx()
             .service_builder(&name)
             .publish_subscribe::<T>()
@@ -181,7 +193,7 @@ type FrameFactory =
 /// Opens (or creates) a frame service: `[u8]` slices with a [`FrameHeader`].
 fn frames(node: &Node, topic: &Topic) -> Result<FrameFactory, OpenError> {
     let name = node.service_name(topic)?;
-    open_retrying(node, topic, || {
+    open_retrying(node, &full(node, topic), || {
         node.iceoryx()
             .service_builder(&name)
             .publish_subscribe::<[u8]>()

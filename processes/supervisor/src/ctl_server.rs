@@ -49,14 +49,17 @@ impl CtlServer {
     pub fn open(node: &Node, allowed: &[&Path]) -> Result<Self> {
         let name = service::ctl_name(node.prefix());
         let service_name = node.ctl_service_name()?;
-        let service = node
-            .iceoryx()
-            .service_builder(&service_name)
-            .request_response::<CtlRequest, CtlReply>()
-            .max_servers(1)
-            .max_clients(4)
-            .open_or_create()
-            .map_err(|e| anyhow!("creating {name}: {e:?}"))?;
+        // A supervisor killed while it created the service leaves it unfinished; the next one
+        // removes it and creates it again, as every graph service.
+        let service = runtime::port::open_retrying(node, &name, || {
+            node.iceoryx()
+                .service_builder(&service_name)
+                .request_response::<CtlRequest, CtlReply>()
+                .max_servers(1)
+                .max_clients(4)
+                .open_or_create()
+        })
+        .map_err(|e| anyhow!("creating {name}: {e:?}"))?;
         let server = service
             .server_builder()
             .create()

@@ -155,17 +155,21 @@ pub struct Held(#[allow(dead_code)] Box<dyn std::any::Any>);
 
 fn create<T: Message + ZeroCopySend>(node: &Node, topic: &Topic) -> Result<Held> {
     let name = node.service_name(topic)?;
-    let service = runtime::port::open_retrying(node, topic, || {
-        node.iceoryx()
-            .service_builder(&name)
-            .publish_subscribe::<T>()
-            .max_publishers(max_publishers(topic))
-            .max_subscribers(MAX_SUBSCRIBERS)
-            .max_nodes(MAX_NODES)
-            .subscriber_max_buffer_size(buffer_size(topic))
-            .history_size(0)
-            .open_or_create()
-    })
+    let service = runtime::port::open_retrying(
+        node,
+        &shm_types::service::full_name(node.prefix(), topic),
+        || {
+            node.iceoryx()
+                .service_builder(&name)
+                .publish_subscribe::<T>()
+                .max_publishers(max_publishers(topic))
+                .max_subscribers(MAX_SUBSCRIBERS)
+                .max_nodes(MAX_NODES)
+                .subscriber_max_buffer_size(buffer_size(topic))
+                .history_size(0)
+                .open_or_create()
+        },
+    )
     .map_err(|e| anyhow!("command service {}: {e}", topic.name))?;
     let admitted = service.static_config().max_publishers();
     if admitted != 1 {
